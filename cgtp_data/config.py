@@ -1,0 +1,182 @@
+"""Typed configuration of the preprocessing, loaded from the TOML files in ``pipelines/``.
+
+One frozen dataclass per component. The whole config is saved into every store manifest, and its
+hash (with the code version) decides whether a rerun may resume into an existing store.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Final
+
+from cgtp_data.errors import ConfigError
+
+PIPELINES_DIR: Final = Path(__file__).resolve().parent.parent / "pipelines"
+"""Where the declarative configs live in a source checkout; also shipped as package data."""
+
+
+@dataclass(frozen=True)
+class FeatureConfig:
+    """What a sample contains; every field changes the samples, so all of it is hashed.
+
+    Attributes:
+        t_obs: observed steps (the last one is the current step).
+        t_fut: future steps (labels).
+        num_others: O, surrounding agents besides the agent itself.
+        num_lanes: P, future lanes per agent (DFS paths).
+        goals_per_lane: G, goal candidates per lane (K = P * G).
+        goal_spacing_m: spacing of candidates along a lane, metres.
+        lane_search_radii_m: radii tried in turn to find start lanes, metres.
+        max_heading_diff_rad: a start lane must point within this angle of the agent's heading.
+        min_history_points: observed points A and B need (and valid at the current step).
+        min_neighbor_points: observed points a surrounding agent needs.
+        heading_min_displacement_m: below this, the last displacement is too short for a heading.
+        max_dfs_expansions: bound on DFS node expansions per agent (never unbounded).
+        use_map: False for ``--no-map``: every agent gets the virtual straight lane.
+    """
+
+    t_obs: int = 20
+    t_fut: int = 30
+    num_others: int = 14
+    num_lanes: int = 6
+    goals_per_lane: int = 200
+    goal_spacing_m: float = 0.5
+    lane_search_radii_m: tuple[float, ...] = (3.0, 6.0, 12.0, 24.0)
+    max_heading_diff_rad: float = 1.0471975511965976  # 60 degrees
+    min_history_points: int = 2
+    min_neighbor_points: int = 2
+    heading_min_displacement_m: float = 0.2
+    max_dfs_expansions: int = 4000
+    use_map: bool = True
+
+    @property
+    def lane_reach_m(self) -> float:
+        """Length a DFS path must reach ahead of the agent: G * spacing (100 m by default)."""
+        return self.goals_per_lane * self.goal_spacing_m
+
+    @property
+    def num_goals(self) -> int:
+        return self.num_lanes * self.goals_per_lane
+
+    def validate(self) -> None:
+        checks = [
+            (self.t_obs >= 2, "t_obs must be >= 2"),
+            (self.t_fut >= 0, "t_fut must be >= 0"),
+            (self.num_others >= 1, "num_others must be >= 1 (the partner is always included)"),
+            (self.num_lanes >= 1, "num_lanes must be >= 1"),
+            (self.goals_per_lane >= 2, "goals_per_lane must be >= 2"),
+            (self.goal_spacing_m > 0, "goal_spacing_m must be > 0"),
+            (len(self.lane_search_radii_m) >= 1, "lane_search_radii_m must not be empty"),
+            (all(r > 0 for r in self.lane_search_radii_m), "lane_search_radii_m must be > 0"),
+            (self.min_history_points >= 2, "min_history_points must be >= 2"),
+            (self.max_dfs_expansions >= 1, "max_dfs_expansions must be >= 1"),
+        ]
+        for ok, message in checks:
+            if not ok:
+                raise ConfigError(f"[features] {message}")
+
+
+@dataclass(frozen=True)
+class StoreConfig:
+    """How shards are laid out on disk.
+
+    Attributes:
+        rows_per_shard: a shard is closed after this many rows.
+        rows_per_row_group: rows per Parquet row group (the streaming unit of readers).
+        compression: Parquet codec.
+        compression_level: codec level.
+    """
+
+    rows_per_shard: int = 4096
+    rows_per_row_group: int = 256
+    compression: str = "zstd"
+    compression_level: int = 3
+
+    def validate(self) -> None:
+        if self.rows_per_shard < 1 or self.rows_per_row_group < 1:
+            raise ConfigError("[store] rows_per_shard and rows_per_row_group must be >= 1")
+        if self.rows_per_row_group > self.rows_per_shard:
+            raise ConfigError("[store] rows_per_row_group must not exceed rows_per_shard")
+
+
+@dataclass(frozen=True)
+class PreprocessConfig:
+    """The whole preprocessing config of one dataset: ``pipelines/<dataset>.toml``."""
+
+    dataset: str
+    split: str = "train"
+    features: FeatureConfig = field(default_factory=FeatureConfig)
+    store: StoreConfig = field(default_factory=StoreConfig)
+
+    def validate(self) -> None:
+        if self.split not in ("train", "val", "test"):
+            raise ConfigError(f"split must be train, val or test, got {self.split!r}")
+        self.features.validate()
+        self.store.validate()
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    def content_hash(self, code_version: str) -> str:
+        """sha256 over the config and the code version: equal hashes may share a store."""
+        payload = json.dumps({"config": self.to_dict(), "code": code_version}, sort_keys=True)
+        return hashlib.sha256(payload.encode()).hexdigest()[:16]
+
+
+def _build(cls: type, table: dict[str, Any], section: str, source: str) -> Any:
+    names = {f.name: f for f in dataclasses.fields(cls)}
+    unknown = sorted(set(table) - set(names))
+    if unknown:
+        raise ConfigError(f"{source}: unknown key(s) {unknown} in [{section}]; known: {sorted(names)}")
+    kwargs = {}
+    for key, value in table.items():
+        kwargs[key] = tuple(value) if isinstance(value, list) else value
+    try:
+        return cls(**kwargs)
+    except TypeError as exc:
+        raise ConfigError(f"{source}: bad [{section}] table: {exc}") from exc
+
+
+def preprocess_config_from_dict(data: dict[str, Any], source: str = "<dict>") -> PreprocessConfig:
+    """Build and validate a :class:`PreprocessConfig` from a parsed TOML document."""
+    top = dict(data)
+    features = _build(FeatureConfig, top.pop("features", {}), "features", source)
+    store = _build(StoreConfig, top.pop("store", {}), "store", source)
+    if "dataset" not in top:
+        raise ConfigError(f"{source}: missing top-level key 'dataset'")
+    cfg = _build(PreprocessConfig, top, "top level", source)
+    cfg = dataclasses.replace(cfg, features=features, store=store)
+    cfg.validate()
+    return cfg
+
+
+def load_preprocess_config(path: Path) -> PreprocessConfig:
+    """Read ``pipelines/<dataset>.toml``.
+
+    Raises:
+        ConfigError: unreadable TOML, unknown keys or invalid values, naming the file.
+    """
+    try:
+        data = tomllib.loads(Path(path).read_text())
+    except FileNotFoundError as exc:
+        raise ConfigError(f"config file not found: {path}") from exc
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{path}: invalid TOML: {exc}") from exc
+    return preprocess_config_from_dict(data, str(path))
+
+
+def default_config_path(dataset: str) -> Path:
+    """``pipelines/<dataset>.toml`` of this installation."""
+    return PIPELINES_DIR / f"{dataset}.toml"
+
+
+def with_overrides(cfg: PreprocessConfig, **features: Any) -> PreprocessConfig:
+    """Copy of ``cfg`` with some feature fields replaced (command-line overrides)."""
+    new = dataclasses.replace(cfg, features=dataclasses.replace(cfg.features, **features))
+    new.validate()
+    return new

@@ -1,0 +1,1 @@
+"""Dataset adapters: raw files to the common :class:`~cgtp_data.scene.Scene` model."""

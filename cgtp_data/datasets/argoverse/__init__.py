@@ -1,0 +1,1 @@
+"""argoverse dataset adapter."""

@@ -1,0 +1,1 @@
+"""argoverse2 dataset adapter."""

@@ -1,0 +1,1 @@
+"""synthetic dataset adapter."""

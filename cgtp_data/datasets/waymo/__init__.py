@@ -1,0 +1,1 @@
+"""waymo dataset adapter."""

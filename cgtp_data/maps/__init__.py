@@ -1,0 +1,1 @@
+"""Map model shared by all datasets: lane segments, their graph and a spatial index."""

@@ -1,0 +1,237 @@
+"""Lane graph with a uniform-grid spatial index over centerline segments.
+
+All coordinates are world frame, metres, float64. A ``LaneGraph`` is built once per map and
+shared (read-only) by every scene of that map inside a worker.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
+from enum import Enum, unique
+from typing import Final
+
+import numpy as np
+
+from cgtp_data.errors import MapFormatError
+from cgtp_data.types import NDArrayBool, NDArrayF64, NDArrayI64
+
+GRID_CELL_M: Final = 25.0
+"""Side of a spatial-index cell; about one lane segment long, so a query touches few cells."""
+
+
+@unique
+class TurnDirection(Enum):
+    """Turn direction of a lane segment (Argoverse ``turn_direction`` tag)."""
+
+    NONE = "NONE"
+    LEFT = "LEFT"
+    RIGHT = "RIGHT"
+
+    @property
+    def code(self) -> int:
+        """-1 right, 0 none, +1 left: the value written into lane feature vectors."""
+        return {TurnDirection.NONE: 0, TurnDirection.LEFT: 1, TurnDirection.RIGHT: -1}[self]
+
+
+@dataclass(frozen=True, eq=False)
+class LaneSegment:
+    """One lane segment.
+
+    Attributes:
+        lane_id: world lane-segment id (int64 in every dataset we read).
+        centerline: (N, 2) float64, metres, world frame, N >= 2, in driving direction.
+        successors / predecessors: lane ids reachable after / before this one.
+        left_neighbor / right_neighbor: adjacent lane ids, or None.
+        is_intersection, has_traffic_control: Argoverse flags (False where unknown).
+        turn_direction: turn of the segment.
+    """
+
+    lane_id: int
+    centerline: NDArrayF64
+    successors: tuple[int, ...] = ()
+    predecessors: tuple[int, ...] = ()
+    left_neighbor: int | None = None
+    right_neighbor: int | None = None
+    is_intersection: bool = False
+    has_traffic_control: bool = False
+    turn_direction: TurnDirection = TurnDirection.NONE
+
+    @property
+    def length_m(self) -> float:
+        d = np.diff(self.centerline, axis=0)
+        return float(np.sqrt((d * d).sum(axis=1)).sum())
+
+
+@dataclass(frozen=True)
+class LaneCandidate:
+    """A lane near a query point, with the point's projection onto it.
+
+    Attributes:
+        lane_id: the lane.
+        distance_m: distance from the query point to the centerline, metres.
+        arc_length_m: arc length of the projection along the centerline, metres from its start.
+        direction_rad: world heading of the centerline at the projection, radians.
+    """
+
+    lane_id: int
+    distance_m: float
+    arc_length_m: float
+    direction_rad: float
+
+
+class LaneGraph:
+    """Lane segments indexed by id, with successor links and a spatial index.
+
+    Args:
+        lanes: the segments; ids must be unique and centerlines at least 2 finite points.
+        map_id: a name for messages (file or city).
+
+    Raises:
+        MapFormatError: duplicate ids or degenerate centerlines.
+    """
+
+    def __init__(self, lanes: Iterable[LaneSegment], map_id: str = "") -> None:
+        self.map_id = map_id
+        self._lanes: dict[int, LaneSegment] = {}
+        for lane in lanes:
+            if lane.lane_id in self._lanes:
+                raise MapFormatError(f"{map_id}: duplicate lane id {lane.lane_id}")
+            cl = np.asarray(lane.centerline, dtype=np.float64)
+            if cl.ndim != 2 or cl.shape[0] < 2 or cl.shape[1] != 2 or not np.isfinite(cl).all():
+                raise MapFormatError(
+                    f"{map_id}: lane {lane.lane_id} has a degenerate centerline of shape {cl.shape}"
+                    " (need at least 2 finite (x, y) points)"
+                )
+            self._lanes[lane.lane_id] = lane
+        self._build_index()
+
+    # ----------------------------------------------------------------------------- access
+    def __len__(self) -> int:
+        return len(self._lanes)
+
+    def __contains__(self, lane_id: object) -> bool:
+        return lane_id in self._lanes
+
+    def lane(self, lane_id: int) -> LaneSegment:
+        return self._lanes[lane_id]
+
+    @property
+    def lane_ids(self) -> list[int]:
+        """All lane ids, sorted."""
+        return sorted(self._lanes)
+
+    def lanes(self) -> Sequence[LaneSegment]:
+        return [self._lanes[i] for i in self.lane_ids]
+
+    def successors(self, lane_id: int) -> tuple[int, ...]:
+        """Successor ids that exist in this map (dangling references are dropped)."""
+        return tuple(s for s in self._lanes[lane_id].successors if s in self._lanes)
+
+    # ----------------------------------------------------------------------------- index
+    def _build_index(self) -> None:
+        ids = self.lane_ids
+        starts, ends, lane_idx, seg_s0 = [], [], [], []
+        for k, lid in enumerate(ids):
+            cl = self._lanes[lid].centerline
+            d = np.diff(cl, axis=0)
+            seg_len = np.sqrt((d * d).sum(axis=1))
+            starts.append(cl[:-1])
+            ends.append(cl[1:])
+            lane_idx.append(np.full(len(d), k, dtype=np.int64))
+            seg_s0.append(np.concatenate([[0.0], np.cumsum(seg_len)[:-1]]))
+        self._index_lane_ids: NDArrayI64 = np.asarray(ids, dtype=np.int64)
+        if not ids:
+            self._seg_start = np.zeros((0, 2))
+            self._seg_end = np.zeros((0, 2))
+            self._seg_lane = np.zeros(0, dtype=np.int64)
+            self._seg_s0 = np.zeros(0)
+            self._cells: dict[tuple[int, int], NDArrayI64] = {}
+            return
+        self._seg_start = np.concatenate(starts)
+        self._seg_end = np.concatenate(ends)
+        self._seg_lane = np.concatenate(lane_idx)
+        self._seg_s0 = np.concatenate(seg_s0)
+        # Each segment goes into every cell its bounding box touches.
+        lo = np.floor(np.minimum(self._seg_start, self._seg_end) / GRID_CELL_M).astype(np.int64)
+        hi = np.floor(np.maximum(self._seg_start, self._seg_end) / GRID_CELL_M).astype(np.int64)
+        buckets: dict[tuple[int, int], list[int]] = {}
+        for s in range(len(lo)):
+            for cx in range(lo[s, 0], hi[s, 0] + 1):
+                for cy in range(lo[s, 1], hi[s, 1] + 1):
+                    buckets.setdefault((cx, cy), []).append(s)
+        self._cells = {c: np.asarray(v, dtype=np.int64) for c, v in buckets.items()}
+
+    def _segments_near(self, xy: NDArrayF64, radius_m: float) -> NDArrayI64:
+        lo = np.floor((xy - radius_m) / GRID_CELL_M).astype(np.int64)
+        hi = np.floor((xy + radius_m) / GRID_CELL_M).astype(np.int64)
+        found = [
+            self._cells[(cx, cy)]
+            for cx in range(lo[0], hi[0] + 1)
+            for cy in range(lo[1], hi[1] + 1)
+            if (cx, cy) in self._cells
+        ]
+        if not found:
+            return np.zeros(0, dtype=np.int64)
+        return np.unique(np.concatenate(found))
+
+    def lanes_near(self, xy: NDArrayF64, radius_m: float) -> list[LaneCandidate]:
+        """Lanes whose centerline passes within ``radius_m`` of ``xy``.
+
+        Args:
+            xy: (2,) float64, metres, world frame.
+            radius_m: search radius, metres.
+
+        Returns:
+            One candidate per lane (its closest projection), sorted by distance then lane id.
+        """
+        point = np.asarray(xy, dtype=np.float64)
+        segs = self._segments_near(point, radius_m)
+        if segs.size == 0:
+            return []
+        a = self._seg_start[segs]
+        b = self._seg_end[segs]
+        ab = b - a
+        len2 = (ab * ab).sum(axis=1)
+        t = np.clip(((point - a) * ab).sum(axis=1) / np.maximum(len2, 1e-12), 0.0, 1.0)
+        proj = a + t[:, None] * ab
+        dist = np.sqrt(((proj - point) ** 2).sum(axis=1))
+        keep = dist <= radius_m
+        if not keep.any():
+            return []
+        segs, t, dist, ab, len2 = segs[keep], t[keep], dist[keep], ab[keep], len2[keep]
+        lane_k = self._seg_lane[segs]
+        # Closest segment per lane: sort by (lane, distance) and take the first of each lane.
+        order = np.lexsort((dist, lane_k))
+        first = np.ones(len(order), dtype=bool)
+        first[1:] = lane_k[order][1:] != lane_k[order][:-1]
+        best = order[first]
+        arc = self._seg_s0[segs[best]] + t[best] * np.sqrt(len2[best])
+        direction = np.arctan2(ab[best, 1], ab[best, 0])
+        out = [
+            LaneCandidate(
+                lane_id=int(self._index_lane_ids[lane_k[i]]),
+                distance_m=float(dist[i]),
+                arc_length_m=float(arc[j]),
+                direction_rad=float(direction[j]),
+            )
+            for j, i in enumerate(best)
+        ]
+        out.sort(key=lambda c: (c.distance_m, c.lane_id))
+        return out
+
+    def lane_ids_in_box(self, lo_xy: NDArrayF64, hi_xy: NDArrayF64) -> NDArrayI64:
+        """Sorted ids of lanes with a centerline segment touching the index cells of a box."""
+        center = (np.asarray(lo_xy) + np.asarray(hi_xy)) / 2.0
+        half = float(np.max(np.asarray(hi_xy) - np.asarray(lo_xy))) / 2.0
+        segs = self._segments_near(center, half)
+        return np.unique(self._index_lane_ids[self._seg_lane[segs]])
+
+    def flags(self, lane_ids: NDArrayI64) -> tuple[NDArrayBool, NDArrayI64, NDArrayBool]:
+        """(is_intersection, turn_code, has_traffic_control) for each lane id."""
+        lanes = [self._lanes[int(i)] for i in lane_ids]
+        return (
+            np.array([ln.is_intersection for ln in lanes], dtype=bool),
+            np.array([ln.turn_direction.code for ln in lanes], dtype=np.int64),
+            np.array([ln.has_traffic_control for ln in lanes], dtype=bool),
+        )

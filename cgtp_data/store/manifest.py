@@ -1,0 +1,137 @@
+"""The store manifest: ``<store>/manifest.json``.
+
+Layout of a store directory::
+
+    STORE/
+      manifest.json               this file's content (written atomically)
+      shards/<split>-w<worker>-<seq>.parquet   sample shards (names deterministic)
+      errors/errors-w<worker>-<seq>.parquet    the error table (file, reason, stage, ...)
+      progress/                   per-worker journals of finished sources (resume)
+
+The manifest lists every shard with rows, bytes and sha256. It is rewritten after each shard
+closes, so a killed run leaves a manifest that describes exactly the complete shards on disk.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any, Final
+
+from cgtp_data.errors import StoreError
+from cgtp_data.store.schema import SCHEMA_VERSION, StoreDims
+
+MANIFEST_NAME: Final = "manifest.json"
+SHARDS_DIR: Final = "shards"
+ERRORS_DIR: Final = "errors"
+PROGRESS_DIR: Final = "progress"
+
+
+@dataclass(frozen=True)
+class ShardEntry:
+    """One complete shard: path relative to the store, rows, bytes, sha256, row groups."""
+
+    path: str
+    num_rows: int
+    num_bytes: int
+    sha256: str
+    num_row_groups: int
+
+
+@dataclass
+class Manifest:
+    """What a store holds; see the module docstring.
+
+    Attributes:
+        dataset, split: what was processed.
+        schema_version: shard schema version (``cgtp_data.store.schema.SCHEMA_VERSION``).
+        config_hash: hash of the preprocessing config and code version.
+        code_version: ``cgtp_data.__version__`` that wrote the store.
+        config: the whole preprocessing config.
+        dims: the store's fixed shapes.
+        shards: complete sample shards, sorted by path.
+        error_shards: complete error-table shards, sorted by path.
+        errors_dir: the error table's location, relative to the store.
+        created_utc / updated_utc: ISO 8601 times.
+        num_errors: rows in the error table.
+        complete: True once every source was processed.
+    """
+
+    dataset: str
+    split: str
+    schema_version: int
+    config_hash: str
+    code_version: str
+    config: dict[str, Any]
+    dims: StoreDims
+    shards: list[ShardEntry] = field(default_factory=list)
+    error_shards: list[ShardEntry] = field(default_factory=list)
+    errors_dir: str = ERRORS_DIR
+    created_utc: str = ""
+    updated_utc: str = ""
+    num_errors: int = 0
+    complete: bool = False
+    source_count: int = 0
+
+    @property
+    def num_samples(self) -> int:
+        return sum(s.num_rows for s in self.shards)
+
+    @property
+    def num_bytes(self) -> int:
+        return sum(s.num_bytes for s in self.shards)
+
+    def to_json(self) -> str:
+        data = asdict(self)
+        return json.dumps(data, indent=2, sort_keys=True)
+
+    @classmethod
+    def from_json(cls, text: str, where: str = MANIFEST_NAME) -> Manifest:
+        try:
+            data = json.loads(text)
+            data["dims"] = StoreDims(**data["dims"])
+            data["shards"] = [ShardEntry(**s) for s in data.get("shards", [])]
+            data["error_shards"] = [ShardEntry(**s) for s in data.get("error_shards", [])]
+            return cls(**data)
+        except (ValueError, KeyError, TypeError) as exc:
+            raise StoreError(f"{where}: not a valid CGTP manifest ({exc})") from exc
+
+
+def read_manifest(store: Path) -> Manifest:
+    """Load ``store/manifest.json``.
+
+    Raises:
+        StoreError: missing or invalid manifest, naming the path.
+    """
+    path = Path(store) / MANIFEST_NAME
+    try:
+        text = path.read_text()
+    except FileNotFoundError as exc:
+        raise StoreError(f"{path}: no manifest; is {store} a CGTP feature store?") from exc
+    return Manifest.from_json(text, str(path))
+
+
+def write_manifest(store: Path, manifest: Manifest) -> None:
+    """Write the manifest atomically (temp file, fsync, rename)."""
+    path = Path(store) / MANIFEST_NAME
+    tmp = path.with_name(path.name + ".tmp")
+    with open(tmp, "w") as fh:
+        fh.write(manifest.to_json())
+        fh.flush()
+        os.fsync(fh.fileno())
+    os.replace(tmp, path)
+
+
+def new_manifest(dataset: str, split: str, config_hash: str, code_version: str,
+                 config: dict[str, Any], dims: StoreDims) -> Manifest:
+    return Manifest(
+        dataset=dataset,
+        split=split,
+        schema_version=SCHEMA_VERSION,
+        config_hash=config_hash,
+        code_version=code_version,
+        config=config,
+        dims=dims,
+    )

@@ -1,0 +1,438 @@
+"""The shard schema, version 1: the only module that knows column names.
+
+One row per sample (an ordered pair A, B). Shapes are fixed per store and recorded in
+:class:`StoreDims` (in the manifest and in every shard's Parquet metadata).
+
+Stored per agent (each in that agent's own frame: origin at its last observed position,
+heading along +y):
+
+- ``agent_vectors`` (O+1, T_obs-1, F_A) float32, VectorNet form; F_A columns are
+  :data:`AGENT_VECTOR_FEATURES`. Polyline 0 is the agent, 1 the other agent of the pair.
+- ``goal_xy`` (P*G, 2) float32, the goal candidates in lane order, and their masks, world
+  lane-segment ids and lane flags.
+
+Lane vectors are *not* stored: consecutive key points of a lane are exactly the lane's vectors,
+so storing both would double the largest part of a sample (about 38 KB of 40 KB budget per agent).
+:func:`lane_vectors_from_goals` rebuilds ``(P, G-1, F_L)`` lane vectors from the stored goals and
+flags, losslessly; readers and the model call it. See docs/feature_store.md.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass, fields
+from typing import Final
+
+import numpy as np
+import pyarrow as pa
+
+from cgtp_data.errors import SchemaMismatchError
+from cgtp_data.types import NDArrayBool, NDArrayF32, NDArrayF64, NDArrayI64, NDArrayU8
+
+SCHEMA_VERSION: Final = 1
+"""Bump on any change to columns, types or meaning; readers refuse versions they do not know."""
+
+KNOWN_SCHEMA_VERSIONS: Final = (1,)
+
+META_SCHEMA_VERSION: Final = b"cgtp.schema_version"
+META_CONFIG_HASH: Final = b"cgtp.config_hash"
+META_DIMS: Final = b"cgtp.dims"
+
+AGENT_VECTOR_FEATURES: Final = (
+    "x_start",
+    "y_start",
+    "x_end",
+    "y_end",
+    "time_step",  # index of the vector's end step, 1 .. T_obs-1
+    "object_type",  # ObjectType.code: 1 vehicle, 2 pedestrian, 3 cyclist, 4 other
+    "polyline_index",  # 0 .. O  (0 = the agent itself, 1 = the other agent of the pair)
+)
+LANE_VECTOR_FEATURES: Final = (
+    "x_start",
+    "y_start",
+    "x_end",
+    "y_end",
+    "is_intersection",  # 0/1 of the segment under the vector's start point
+    "turn_direction",  # -1 right, 0 none, +1 left
+    "has_traffic_control",  # 0/1
+    "polyline_index",  # O+1 .. O+P
+)
+F_A: Final = len(AGENT_VECTOR_FEATURES)
+F_L: Final = len(LANE_VECTOR_FEATURES)
+
+# Bits of ``goal_lane_flags`` (uint8 per goal candidate).
+FLAG_INTERSECTION: Final = 1
+FLAG_TRAFFIC_CONTROL: Final = 2
+FLAG_TURN_LEFT: Final = 4
+FLAG_TURN_RIGHT: Final = 8
+
+AGENT_FIELDS: Final = (
+    "track_id",
+    "object_type",
+    "world_to_agent",
+    "box_length_width",
+    "box_is_default",
+    "history_xy",
+    "history_valid",
+    "future_xy",
+    "future_valid",
+    "velocity_xy",
+    "agent_vectors",
+    "agent_vectors_valid",
+    "agent_track_ids",
+    "lane_valid",
+    "goal_xy",
+    "goal_valid",
+    "goal_lane_segment_id",
+    "goal_lane_flags",
+    "goal_target_index",
+    "goal_target_offset",
+    "lane_fallback",
+)
+TOP_FIELDS: Final = (
+    "sample_id",
+    "dataset",
+    "split",
+    "scene_id",
+    "city",
+    "source_file",
+    "has_future",
+    "interaction",
+    "is_junction",
+    "relation",
+)
+AGENT_COLUMNS: Final = ("agent_a", "agent_b")
+
+
+@dataclass(frozen=True)
+class StoreDims:
+    """The fixed shapes of one store.
+
+    Attributes:
+        t_obs: observed steps. t_fut: future steps. num_others: O. num_lanes: P.
+        goals_per_lane: G. goal_spacing_m: metres between candidates.
+    """
+
+    t_obs: int
+    t_fut: int
+    num_others: int = 14
+    num_lanes: int = 6
+    goals_per_lane: int = 200
+    goal_spacing_m: float = 0.5
+
+    @property
+    def num_agents(self) -> int:
+        """O + 1 agent polylines (the agent itself first)."""
+        return self.num_others + 1
+
+    @property
+    def num_goals(self) -> int:
+        return self.num_lanes * self.goals_per_lane
+
+    def to_json(self) -> str:
+        return json.dumps(asdict(self), sort_keys=True)
+
+    @classmethod
+    def from_json(cls, text: str | bytes) -> StoreDims:
+        data = json.loads(text)
+        names = {f.name for f in fields(cls)}
+        return cls(**{k: v for k, v in data.items() if k in names})
+
+
+def _fixed(value_type: pa.DataType, *shape: int) -> pa.DataType:
+    """Nested fixed-size list type of the given shape (outermost first)."""
+    t = value_type
+    for n in reversed(shape):
+        t = pa.list_(t, n)
+    return t
+
+
+def agent_struct_type(dims: StoreDims) -> pa.StructType:
+    """Arrow struct of one agent block (see the module docstring for frames)."""
+    o1, tv, k = dims.num_agents, dims.t_obs - 1, dims.num_goals
+    return pa.struct(
+        [
+            pa.field("track_id", pa.string(), nullable=False),
+            pa.field("object_type", pa.dictionary(pa.int8(), pa.string()), nullable=False),
+            pa.field("world_to_agent", _fixed(pa.float64(), 3), nullable=False),
+            pa.field("box_length_width", _fixed(pa.float32(), 2), nullable=False),
+            pa.field("box_is_default", pa.bool_(), nullable=False),
+            pa.field("history_xy", _fixed(pa.float32(), dims.t_obs, 2), nullable=False),
+            pa.field("history_valid", _fixed(pa.bool_(), dims.t_obs), nullable=False),
+            pa.field("future_xy", _fixed(pa.float32(), dims.t_fut, 2), nullable=False),
+            pa.field("future_valid", _fixed(pa.bool_(), dims.t_fut), nullable=False),
+            pa.field("velocity_xy", _fixed(pa.float32(), 2), nullable=False),
+            pa.field("agent_vectors", _fixed(pa.float32(), o1, tv, F_A), nullable=False),
+            pa.field("agent_vectors_valid", _fixed(pa.bool_(), o1, tv), nullable=False),
+            pa.field("agent_track_ids", _fixed(pa.string(), o1), nullable=False),
+            pa.field("lane_valid", _fixed(pa.bool_(), dims.num_lanes), nullable=False),
+            pa.field("goal_xy", _fixed(pa.float32(), k, 2), nullable=False),
+            pa.field("goal_valid", _fixed(pa.bool_(), k), nullable=False),
+            pa.field("goal_lane_segment_id", _fixed(pa.int64(), k), nullable=False),
+            pa.field("goal_lane_flags", _fixed(pa.uint8(), k), nullable=False),
+            pa.field("goal_target_index", pa.int32(), nullable=False),
+            pa.field("goal_target_offset", _fixed(pa.float32(), 2), nullable=False),
+            pa.field("lane_fallback", pa.bool_(), nullable=False),
+        ]
+    )
+
+
+def _dict_string() -> pa.DataType:
+    return pa.dictionary(pa.int32(), pa.string())
+
+
+def sample_schema(dims: StoreDims, config_hash: str = "") -> pa.Schema:
+    """The Arrow schema of a store with these shapes, with version, dims and config hash metadata."""
+    agent = agent_struct_type(dims)
+    schema = pa.schema(
+        [
+            pa.field("sample_id", pa.string(), nullable=False),
+            pa.field("dataset", _dict_string(), nullable=False),
+            pa.field("split", _dict_string(), nullable=False),
+            pa.field("scene_id", _dict_string(), nullable=False),
+            pa.field("city", _dict_string(), nullable=False),
+            pa.field("source_file", _dict_string(), nullable=False),
+            pa.field("has_future", pa.bool_(), nullable=False),
+            pa.field("interaction", pa.string(), nullable=True),
+            pa.field("is_junction", pa.bool_(), nullable=True),
+            pa.field("relation", pa.string(), nullable=True),
+            pa.field("agent_a", agent, nullable=False),
+            pa.field("agent_b", agent, nullable=False),
+        ]
+    )
+    return schema.with_metadata(
+        {
+            META_SCHEMA_VERSION: str(SCHEMA_VERSION).encode(),
+            META_CONFIG_HASH: config_hash.encode(),
+            META_DIMS: dims.to_json().encode(),
+        }
+    )
+
+
+def schema_to_json(schema: pa.Schema) -> dict[str, object]:
+    """A stable, human-readable description of a schema (the ``data_schemas/`` snapshot)."""
+
+    def describe(t: pa.DataType) -> object:
+        if pa.types.is_struct(t):
+            return {"struct": [{"name": f.name, "type": describe(f.type), "nullable": f.nullable} for f in t]}
+        if pa.types.is_fixed_size_list(t):
+            return {"fixed_size_list": describe(t.value_type), "size": t.list_size}
+        if pa.types.is_dictionary(t):
+            return {"dictionary": str(t.value_type), "index": str(t.index_type)}
+        return str(t)
+
+    return {
+        "schema_version": SCHEMA_VERSION,
+        "fields": [{"name": f.name, "type": describe(f.type), "nullable": f.nullable} for f in schema],
+    }
+
+
+def check_schema_version(metadata: dict[bytes, bytes] | None, where: str) -> int:
+    """Return the schema version in Parquet/Arrow metadata, or raise if absent or unknown.
+
+    Raises:
+        SchemaMismatchError: naming ``where`` (a file) and the versions this code knows.
+    """
+    raw = (metadata or {}).get(META_SCHEMA_VERSION)
+    if raw is None:
+        raise SchemaMismatchError(f"{where}: no {META_SCHEMA_VERSION.decode()} in metadata; not a CGTP shard")
+    try:
+        version = int(raw)
+    except ValueError as exc:
+        raise SchemaMismatchError(f"{where}: bad schema version {raw!r}") from exc
+    if version not in KNOWN_SCHEMA_VERSIONS:
+        raise SchemaMismatchError(
+            f"{where}: schema version {version} is not one this code reads {KNOWN_SCHEMA_VERSIONS};"
+            " reprocess the store or upgrade cgtp"
+        )
+    return version
+
+
+# --------------------------------------------------------------------------- in-memory records
+@dataclass(frozen=True, eq=False)
+class AgentFeatures:
+    """One agent's block of a sample, in that agent's own frame (metres, +y = heading).
+
+    Shapes: O1 = O+1 agents, K = P*G goal candidates.
+        world_to_agent: (3,) float64: origin x, origin y (world, m), rotation angle (rad);
+            ``p_agent = R(angle) @ (p_world - origin)``, see ``cgtp_data.features.frames``.
+        box_length_width: (2,) float32, metres.
+        history_xy (T_obs, 2) / future_xy (T_fut, 2): float32, metres; zeros where invalid.
+        velocity_xy: (2,) float32, m/s at the current step.
+        agent_vectors: (O1, T_obs-1, F_A) float32; agent_vectors_valid (O1, T_obs-1) bool.
+        agent_track_ids: O1 strings, "" for padding.
+        lane_valid: (P,) bool. goal_xy (K, 2) float32; goal_valid (K,) bool;
+        goal_lane_segment_id (K,) int64 (-1 where invalid); goal_lane_flags (K,) uint8 bits.
+        goal_target_index: index of the candidate nearest to the true endpoint, -1 without labels.
+        goal_target_offset: (2,) float32, true endpoint minus that candidate, metres.
+    """
+
+    track_id: str
+    object_type: str
+    world_to_agent: NDArrayF64
+    box_length_width: NDArrayF32
+    box_is_default: bool
+    history_xy: NDArrayF32
+    history_valid: NDArrayBool
+    future_xy: NDArrayF32
+    future_valid: NDArrayBool
+    velocity_xy: NDArrayF32
+    agent_vectors: NDArrayF32
+    agent_vectors_valid: NDArrayBool
+    agent_track_ids: tuple[str, ...]
+    lane_valid: NDArrayBool
+    goal_xy: NDArrayF32
+    goal_valid: NDArrayBool
+    goal_lane_segment_id: NDArrayI64
+    goal_lane_flags: NDArrayU8
+    goal_target_index: int
+    goal_target_offset: NDArrayF32
+    lane_fallback: bool
+
+
+@dataclass(frozen=True, eq=False)
+class Sample:
+    """One row of the store: provenance plus the two agent blocks."""
+
+    sample_id: str
+    dataset: str
+    split: str
+    scene_id: str
+    city: str
+    source_file: str
+    has_future: bool
+    interaction: str | None
+    is_junction: bool | None
+    relation: str | None
+    agent_a: AgentFeatures
+    agent_b: AgentFeatures
+
+
+def _fixed_array(values: np.ndarray, arrow_type: pa.DataType, n: int) -> pa.Array:
+    """Wrap stacked numpy values (n, *shape) into nested FixedSizeList arrays of ``arrow_type``."""
+    leaf = arrow_type
+    while pa.types.is_fixed_size_list(leaf):
+        leaf = leaf.value_type
+    flat: pa.Array = pa.array(np.ascontiguousarray(values).reshape(-1), type=leaf)
+    sizes = []
+    t = arrow_type
+    while pa.types.is_fixed_size_list(t):
+        sizes.append(t.list_size)
+        t = t.value_type
+    for size in reversed(sizes):
+        flat = pa.FixedSizeListArray.from_arrays(flat, size)
+    if len(flat) != n:
+        raise SchemaMismatchError(f"array of {len(flat)} rows where {n} were expected ({arrow_type})")
+    return flat
+
+
+def _agent_struct_array(agents: Sequence[AgentFeatures], struct_type: pa.StructType) -> pa.StructArray:
+    n = len(agents)
+    children = []
+    for f in struct_type:
+        name = f.name
+        values = [getattr(a, name) for a in agents]
+        if pa.types.is_fixed_size_list(f.type):
+            if name == "agent_track_ids":
+                stacked = np.array([list(v) for v in values], dtype=object)
+            else:
+                stacked = np.stack(values)
+            try:
+                children.append(_fixed_array(stacked, f.type, n))
+            except (ValueError, pa.ArrowInvalid) as exc:
+                raise SchemaMismatchError(f"field {name}: values of shape {stacked.shape} do not fit {f.type}") from exc
+        else:
+            children.append(pa.array(values, type=f.type))
+    return pa.StructArray.from_arrays(children, fields=list(struct_type))
+
+
+def samples_to_record_batch(samples: Sequence[Sample], schema: pa.Schema) -> pa.RecordBatch:
+    """Cast in-memory samples to one record batch of exactly ``schema`` (no type guessing).
+
+    Raises:
+        SchemaMismatchError: a field whose shape does not fit the store's dims.
+    """
+    columns = []
+    for f in schema:
+        if f.name in AGENT_COLUMNS:
+            columns.append(_agent_struct_array([getattr(s, f.name) for s in samples], f.type))
+        else:
+            columns.append(pa.array([getattr(s, f.name) for s in samples], type=f.type))
+    return pa.RecordBatch.from_arrays(columns, schema=schema)
+
+
+def _column_numpy(arr: pa.Array) -> np.ndarray:
+    """Nested fixed-size list column to a numpy array (n, *shape); scalars to (n,)."""
+    if isinstance(arr, pa.ChunkedArray):
+        arr = arr.combine_chunks()
+    shape = [len(arr)]
+    t = arr.type
+    while pa.types.is_fixed_size_list(t):
+        shape.append(t.list_size)
+        t = t.value_type
+    flat = arr
+    for _ in range(len(shape) - 1):
+        flat = flat.flatten()
+    if pa.types.is_dictionary(flat.type):
+        flat = flat.cast(flat.type.value_type)
+    zero_copy = pa.types.is_floating(flat.type) or pa.types.is_integer(flat.type)
+    values = flat.to_numpy(zero_copy_only=False) if not zero_copy or flat.null_count else flat.to_numpy()
+    return np.asarray(values).reshape(shape)
+
+
+def decode_agent_column(column: pa.Array) -> dict[str, np.ndarray]:
+    """One agent struct column to ``{field: (n, *shape) array}``, the loader's fast path."""
+    if isinstance(column, pa.ChunkedArray):
+        column = column.combine_chunks()
+    out: dict[str, np.ndarray] = {}
+    for i, f in enumerate(column.type):
+        out[f.name] = _column_numpy(column.field(i))
+    return out
+
+
+def decode_batch(batch: pa.RecordBatch | pa.Table) -> dict[str, np.ndarray]:
+    """A batch or table to flat ``{"agent_a.goal_xy": (n, K, 2), "sample_id": (n,), ...}``."""
+    out: dict[str, np.ndarray] = {}
+    for name in batch.schema.names:
+        col = batch.column(name)
+        if name in AGENT_COLUMNS:
+            for key, value in decode_agent_column(col).items():
+                out[f"{name}.{key}"] = value
+        else:
+            out[name] = _column_numpy(col)
+    return out
+
+
+def lane_vectors_from_goals(
+    goal_xy: NDArrayF32,
+    goal_valid: NDArrayBool,
+    goal_lane_flags: NDArrayU8,
+    dims: StoreDims,
+) -> tuple[NDArrayF32, NDArrayBool]:
+    """Rebuild lane vectors from stored goal candidates (lossless; see the module docstring).
+
+    Args:
+        goal_xy: (..., K, 2) float32, agent frame. goal_valid: (..., K) bool.
+        goal_lane_flags: (..., K) uint8 flag bits.
+        dims: the store's shapes (K = P * G).
+
+    Returns:
+        lane_vectors: (..., P, G-1, F_L) float32, columns :data:`LANE_VECTOR_FEATURES`;
+        lane_vectors_valid: (..., P, G-1) bool, both end points valid.
+    """
+    p, g = dims.num_lanes, dims.goals_per_lane
+    lead = goal_xy.shape[:-2]
+    pts = goal_xy.reshape(*lead, p, g, 2)
+    valid = goal_valid.reshape(*lead, p, g)
+    flags = goal_lane_flags.reshape(*lead, p, g)[..., :-1]
+    vec = np.empty((*lead, p, g - 1, F_L), dtype=np.float32)
+    vec[..., 0:2] = pts[..., :-1, :]
+    vec[..., 2:4] = pts[..., 1:, :]
+    vec[..., 4] = (flags & FLAG_INTERSECTION) != 0
+    vec[..., 5] = ((flags & FLAG_TURN_LEFT) != 0).astype(np.float32) - ((flags & FLAG_TURN_RIGHT) != 0)
+    vec[..., 6] = (flags & FLAG_TRAFFIC_CONTROL) != 0
+    vec[..., 7] = (dims.num_agents + np.arange(p, dtype=np.float32))[:, None]
+    vvalid = valid[..., :-1] & valid[..., 1:]
+    vec[~vvalid] = 0.0
+    return vec, vvalid

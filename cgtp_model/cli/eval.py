@@ -1,0 +1,10 @@
+"""`cgtp-eval` entry point."""
+
+from __future__ import annotations
+
+import sys
+
+
+def main(argv: list[str] | None = None) -> int:
+    sys.stderr.write("cgtp-eval: not yet implemented\n")
+    return 2

@@ -1,0 +1,23 @@
+"""Shared fixtures: the real dataset samples in ../shared/data, and tiny scene builders."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import pytest
+
+REPO_ROOT = Path(__file__).resolve().parent.parent
+
+
+def _shared_data_dir() -> Path:
+    return Path(os.environ.get("CGTP_SHARED_DATA", REPO_ROOT.parent / "shared" / "data")).resolve()
+
+
+@pytest.fixture(scope="session")
+def shared_data() -> Path:
+    """The real samples folder (``CGTP_SHARED_DATA``, default ``../shared/data``); skips if absent."""
+    path = _shared_data_dir()
+    if not path.is_dir():
+        pytest.skip(f"real dataset samples not found at {path}; set CGTP_SHARED_DATA to their folder")
+    return path
