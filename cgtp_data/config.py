@@ -50,7 +50,7 @@ class FeatureConfig:
     max_heading_diff_rad: float = 1.0471975511965976  # 60 degrees
     min_history_points: int = 2
     min_neighbor_points: int = 2
-    heading_min_displacement_m: float = 0.2
+    heading_min_displacement_m: float = 0.5
     max_dfs_expansions: int = 4000
     use_map: bool = True
 

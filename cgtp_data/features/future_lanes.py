@@ -1,0 +1,111 @@
+"""Future lanes of an agent by depth-first search over the lane graph (SPEC section 2).
+
+1. Start lanes: the lanes near the agent's current position whose direction is within
+   ``max_heading_diff_rad`` of its heading. Search radii are tried in turn until one finds a lane;
+   then every aligned lane within ``max(that radius, NEIGHBOR_RADIUS_M)`` is a start lane, so the
+   adjacent lanes (lane-change futures, which the cut-in and merge interactions need) are searched
+   too. Start lanes are ranked by ``distance + HEADING_WEIGHT_M_PER_RAD * |heading difference|``,
+   then lane id.
+2. From each start lane, an iterative DFS over successors (ascending lane id), a lane never twice in
+   one path, at most ``max_dfs_expansions`` expansions per agent. A path ends when it reaches
+   ``lane_reach_m`` ahead of the agent's projection, or at a dead end.
+3. Paths are taken round-robin over the ranked start lanes (the first path of every start lane,
+   then the second of every start lane, ...), so the P chosen paths cover branches *and*
+   neighbours. Duplicates (paths whose sampled candidates coincide) are dropped by the caller.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Final
+
+from cgtp_data.config import FeatureConfig
+from cgtp_data.maps.lane_graph import LaneCandidate, LaneGraph
+from cgtp_data.types import NDArrayF64
+
+NEIGHBOR_RADIUS_M: Final = 5.0
+"""Aligned lanes this close are start lanes too (a lane width is about 3.5 m)."""
+
+HEADING_WEIGHT_M_PER_RAD: Final = 5.0
+"""Ranking cost of heading disagreement, in metres of distance per radian."""
+
+
+@dataclass(frozen=True)
+class LanePath:
+    """A future-lane path: lane ids in driving order, and where the agent projects onto the first.
+
+    Attributes:
+        lane_ids: lane-segment ids, first is the start lane.
+        start_arc_m: arc length of the agent's projection along the first lane, metres.
+        start_rank: rank of the start lane (0 = best).
+    """
+
+    lane_ids: tuple[int, ...]
+    start_arc_m: float
+    start_rank: int
+
+
+def _angle_diff(a: float, b: float) -> float:
+    return abs((a - b + math.pi) % (2.0 * math.pi) - math.pi)
+
+
+def find_start_lanes(
+    graph: LaneGraph, position_xy: NDArrayF64, heading_rad: float, cfg: FeatureConfig
+) -> list[LaneCandidate]:
+    """Ranked start lanes for an agent at ``position_xy`` (world, m) heading ``heading_rad``."""
+    for radius in cfg.lane_search_radii_m:
+        near = graph.lanes_near(position_xy, max(radius, NEIGHBOR_RADIUS_M))
+        aligned = [c for c in near if _angle_diff(c.direction_rad, heading_rad) <= cfg.max_heading_diff_rad]
+        if any(c.distance_m <= radius for c in aligned):
+            cost = {
+                c.lane_id: c.distance_m + HEADING_WEIGHT_M_PER_RAD * _angle_diff(c.direction_rad, heading_rad)
+                for c in aligned
+            }
+            aligned.sort(key=lambda c: (cost[c.lane_id], c.lane_id))
+            return aligned
+    return []
+
+
+def _dfs_paths(graph: LaneGraph, start: LaneCandidate, reach_m: float, budget: list[int]) -> list[tuple[int, ...]]:
+    """All DFS paths from ``start`` reaching ``reach_m`` or a dead end; ``budget`` is shared, in/out."""
+    first_len = graph.lane(start.lane_id).length_m - start.arc_length_m
+    paths: list[tuple[int, ...]] = []
+    stack: list[tuple[tuple[int, ...], float]] = [((start.lane_id,), first_len)]
+    while stack and budget[0] > 0:
+        budget[0] -= 1
+        path, covered = stack.pop()
+        if covered >= reach_m:
+            paths.append(path)
+            continue
+        nexts = [s for s in graph.successors(path[-1]) if s not in path]
+        if not nexts:
+            paths.append(path)  # dead end (or only cycles): a short path, masked past its end
+            continue
+        for succ in sorted(nexts, reverse=True):  # pop order = ascending lane id
+            stack.append((path + (succ,), covered + graph.lane(succ).length_m))
+    return paths
+
+
+def future_lane_paths(
+    graph: LaneGraph, position_xy: NDArrayF64, heading_rad: float, cfg: FeatureConfig, max_paths: int
+) -> list[LanePath]:
+    """Candidate future-lane paths in selection order (round-robin over ranked start lanes).
+
+    Returns up to ``max_paths`` paths... plus a few spare ones, so the caller can drop duplicates
+    and still fill P; empty when no start lane exists (the caller falls back to a virtual lane).
+    """
+    starts = find_start_lanes(graph, position_xy, heading_rad, cfg)
+    if not starts:
+        return []
+    budget = [cfg.max_dfs_expansions]
+    per_start = [_dfs_paths(graph, s, cfg.lane_reach_m, budget) for s in starts]
+    out: list[LanePath] = []
+    limit = 3 * max_paths
+    depth = 0
+    while len(out) < limit and any(depth < len(p) for p in per_start):
+        for rank, (start, paths) in enumerate(zip(starts, per_start, strict=True)):
+            if depth < len(paths):
+                out.append(LanePath(paths[depth], start.arc_length_m, rank))
+        depth += 1
+    return out[:limit]

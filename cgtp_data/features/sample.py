@@ -1,0 +1,230 @@
+"""One sample per interacting pair: both agents' blocks, each in its own frame (SPEC section 2).
+
+``build_sample`` is the pure per-scene function of the pipeline: a ``Scene`` in, a ``Sample``
+out, or a ``SceneError`` / ``FeatureError`` naming the scene and the problem.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from cgtp_data.config import FeatureConfig
+from cgtp_data.errors import FeatureError, SceneError
+from cgtp_data.features.frames import rotate_vectors, to_agent, world_to_agent_transform
+from cgtp_data.features.future_lanes import future_lane_paths
+from cgtp_data.features.goals import LaneGoals, sample_path_goals
+from cgtp_data.features.heading import estimate_heading
+from cgtp_data.features.neighbors import select_surrounding
+from cgtp_data.scene import Scene, Track
+from cgtp_data.store.schema import F_A, AgentFeatures, Sample
+from cgtp_data.types import NDArrayBool, NDArrayF32, NDArrayF64, NDArrayI64, NDArrayU8
+
+_DUPLICATE_PATH_M = 0.25
+"""Two paths whose common valid candidates are all closer than this are the same future lane."""
+
+
+def check_pair(scene: Scene, cfg: FeatureConfig) -> None:
+    """Raise ``SceneError`` when A or B cannot anchor a sample (not at the current step, too short)."""
+    if scene.t_obs != cfg.t_obs:
+        raise SceneError(f"{scene.source_file}: scene has {scene.t_obs} observed steps, config wants {cfg.t_obs}")
+    if scene.num_steps != cfg.t_obs + cfg.t_fut:
+        raise SceneError(
+            f"{scene.source_file}: scene has {scene.num_steps} steps, config wants {cfg.t_obs + cfg.t_fut}"
+        )
+    if scene.agent_a == scene.agent_b:
+        raise SceneError(f"{scene.source_file}: agents A and B are the same track {scene.track_a.track_id}")
+    for role, track in (("A", scene.track_a), ("B", scene.track_b)):
+        obs = track.valid[: cfg.t_obs]
+        if not obs[-1]:
+            raise SceneError(
+                f"{scene.source_file}: agent {role} (track {track.track_id}) is not observed at the current"
+                f" step {cfg.t_obs - 1}"
+            )
+        if int(obs.sum()) < cfg.min_history_points:
+            raise SceneError(
+                f"{scene.source_file}: agent {role} (track {track.track_id}) has {int(obs.sum())} observed"
+                f" points, fewer than the {cfg.min_history_points} needed"
+            )
+        pts = track.xy[track.valid]
+        if not np.isfinite(pts).all():
+            raise SceneError(f"{scene.source_file}: agent {role} (track {track.track_id}) has NaN/inf positions")
+
+
+def _agent_vectors(
+    scene: Scene, order: list[int], transform: NDArrayF64, cfg: FeatureConfig
+) -> tuple[NDArrayF32, NDArrayBool, tuple[str, ...]]:
+    """(O+1, T_obs-1, F_A) vectors of the agents in ``order`` (ego first), agent frame."""
+    o1, t_obs = cfg.num_others + 1, cfg.t_obs
+    xy = np.zeros((o1, t_obs, 2), dtype=np.float64)
+    valid = np.zeros((o1, t_obs), dtype=bool)
+    types = np.zeros(o1, dtype=np.float32)
+    ids = [""] * o1
+    for row, k in enumerate(order):
+        track = scene.tracks[k]
+        xy[row] = track.xy[:t_obs]
+        valid[row] = track.valid[:t_obs]
+        types[row] = track.object_type.code
+        ids[row] = track.track_id
+    local = to_agent(xy, transform)
+    vvalid = valid[:, :-1] & valid[:, 1:]
+    vec = np.zeros((o1, t_obs - 1, F_A), dtype=np.float32)
+    vec[:, :, 0:2] = local[:, :-1]
+    vec[:, :, 2:4] = local[:, 1:]
+    vec[:, :, 4] = np.arange(1, t_obs, dtype=np.float32)[None, :]
+    vec[:, :, 5] = types[:, None]
+    vec[:, :, 6] = np.arange(o1, dtype=np.float32)[:, None]
+    vec[~vvalid] = 0.0
+    return vec, vvalid, tuple(ids)
+
+
+def _lane_goals(
+    scene: Scene, track: Track, heading: float, cfg: FeatureConfig
+) -> tuple[list[LaneGoals], bool]:
+    """The P (or fewer) distinct paths' goals in world frame, and whether the fallback was used."""
+    graph = scene.lane_graph
+    if graph is None or not cfg.use_map:
+        return [], True
+    cur = track.xy[cfg.t_obs - 1]
+    chosen: list[LaneGoals] = []
+    for path in future_lane_paths(graph, cur, heading, cfg, cfg.num_lanes):
+        goals = sample_path_goals(graph, path.lane_ids, path.start_arc_m, cfg.goals_per_lane, cfg.goal_spacing_m)
+        duplicate = False
+        for other in chosen:
+            both = goals.valid & other.valid
+            if both.any():
+                d = goals.xy[both] - other.xy[both]
+                if float((d * d).sum(axis=1).max()) < _DUPLICATE_PATH_M**2:
+                    duplicate = True
+                    break
+        if not duplicate:
+            chosen.append(goals)
+            if len(chosen) == cfg.num_lanes:
+                break
+    return chosen, not chosen
+
+
+def _goal_arrays(
+    lanes: list[LaneGoals], fallback: bool, transform: NDArrayF64, cfg: FeatureConfig
+) -> tuple[NDArrayF32, NDArrayBool, NDArrayI64, NDArrayU8, NDArrayBool]:
+    p, g = cfg.num_lanes, cfg.goals_per_lane
+    xy = np.zeros((p, g, 2), dtype=np.float32)
+    valid = np.zeros((p, g), dtype=bool)
+    ids = np.full((p, g), -1, dtype=np.int64)
+    flags = np.zeros((p, g), dtype=np.uint8)
+    lane_valid = np.zeros(p, dtype=bool)
+    if fallback:
+        # Virtual straight lane along the heading (+y in the agent frame), from the agent.
+        xy[0, :, 1] = cfg.goal_spacing_m * np.arange(g, dtype=np.float32)
+        valid[0] = True
+        lane_valid[0] = True
+    else:
+        for k, lane in enumerate(lanes):
+            local = to_agent(lane.xy, transform)
+            local[~lane.valid] = 0.0
+            xy[k] = local
+            valid[k] = lane.valid
+            ids[k] = lane.lane_segment_id
+            flags[k] = lane.flags
+            lane_valid[k] = True
+    return xy.reshape(p * g, 2), valid.reshape(p * g), ids.reshape(p * g), flags.reshape(p * g), lane_valid
+
+
+def build_agent_features(scene: Scene, ego: int, partner: int, cfg: FeatureConfig) -> AgentFeatures:
+    """The block of agent ``ego`` (index into ``scene.tracks``), in its own frame."""
+    t_obs, t_cur = cfg.t_obs, cfg.t_obs - 1
+    track = scene.tracks[ego]
+    heading, _ = estimate_heading(track, t_cur, cfg, scene.lane_graph if cfg.use_map else None)
+    origin = track.xy[t_cur]
+    transform = world_to_agent_transform(origin, heading)
+
+    history = to_agent(track.xy[:t_obs], transform).astype(np.float32)
+    hist_valid = track.valid[:t_obs].copy()
+    history[~hist_valid] = 0.0
+    history[t_cur] = 0.0  # exactly the origin, whatever the float round-off
+    future = np.zeros((cfg.t_fut, 2), dtype=np.float32)
+    fut_valid = np.zeros(cfg.t_fut, dtype=bool)
+    if scene.has_future and cfg.t_fut:
+        future = to_agent(track.xy[t_obs:], transform).astype(np.float32)
+        fut_valid = track.valid[t_obs:].copy()
+        future[~fut_valid] = 0.0
+
+    if track.velocity_xy is not None and np.isfinite(track.velocity_xy[t_cur]).all():
+        vel_world = track.velocity_xy[t_cur]
+    else:
+        prev = np.flatnonzero(track.valid[:t_cur])
+        if prev.size:
+            dt = float(scene.timestamps_s[t_cur] - scene.timestamps_s[prev[-1]])
+            vel_world = (origin - track.xy[prev[-1]]) / dt if dt > 0 else np.zeros(2)
+        else:
+            vel_world = np.zeros(2)
+    velocity = rotate_vectors(vel_world, transform).astype(np.float32)
+
+    order = [ego] + select_surrounding(scene, ego, partner, cfg.num_others, cfg.min_neighbor_points)
+    vectors, vectors_valid, track_ids = _agent_vectors(scene, order, transform, cfg)
+
+    lanes, fallback = _lane_goals(scene, track, heading, cfg)
+    goal_xy, goal_valid, goal_ids, goal_flags, lane_valid = _goal_arrays(lanes, fallback, transform, cfg)
+
+    target_index = -1
+    target_offset = np.zeros(2, dtype=np.float32)
+    if fut_valid.any():
+        end = future[np.flatnonzero(fut_valid)[-1]]
+        d = goal_xy - end
+        d2 = np.where(goal_valid, (d * d).sum(axis=1), np.inf)
+        target_index = int(np.argmin(d2))
+        target_offset = (end - goal_xy[target_index]).astype(np.float32)
+
+    if track.box_length_width_m is not None:
+        box, box_default = np.asarray(track.box_length_width_m, dtype=np.float32), False
+    else:
+        box, box_default = np.asarray(track.object_type.default_box_length_width_m, dtype=np.float32), True
+
+    if not (np.isfinite(goal_xy).all() and np.isfinite(vectors).all()):
+        raise FeatureError(f"{scene.source_file}: non-finite features for track {track.track_id}")
+    return AgentFeatures(
+        track_id=track.track_id,
+        object_type=track.object_type.value,
+        world_to_agent=transform,
+        box_length_width=box,
+        box_is_default=box_default,
+        history_xy=history,
+        history_valid=hist_valid,
+        future_xy=future,
+        future_valid=fut_valid,
+        velocity_xy=velocity,
+        agent_vectors=vectors,
+        agent_vectors_valid=vectors_valid,
+        agent_track_ids=track_ids,
+        lane_valid=lane_valid,
+        goal_xy=goal_xy,
+        goal_valid=goal_valid,
+        goal_lane_segment_id=goal_ids,
+        goal_lane_flags=goal_flags,
+        goal_target_index=target_index,
+        goal_target_offset=target_offset,
+        lane_fallback=fallback,
+    )
+
+
+def build_sample(scene: Scene, cfg: FeatureConfig) -> Sample:
+    """The sample of ``scene``'s pair (A, B): both agents featurized in their own frames.
+
+    Raises:
+        SceneError: the pair cannot anchor a sample (checked first).
+        FeatureError: features came out non-finite.
+    """
+    check_pair(scene, cfg)
+    return Sample(
+        sample_id=scene.sample_id,
+        dataset=scene.dataset.value,
+        split=scene.split,
+        scene_id=scene.scene_id,
+        city=scene.city,
+        source_file=scene.source_file,
+        has_future=scene.has_future,
+        interaction=scene.interaction,
+        is_junction=scene.is_junction,
+        relation=scene.relation,
+        agent_a=build_agent_features(scene, scene.agent_a, scene.agent_b, cfg),
+        agent_b=build_agent_features(scene, scene.agent_b, scene.agent_a, cfg),
+    )
