@@ -69,7 +69,7 @@ def find_start_lanes(
 
 def _dfs_paths(graph: LaneGraph, start: LaneCandidate, reach_m: float, budget: list[int]) -> list[tuple[int, ...]]:
     """All DFS paths from ``start`` reaching ``reach_m`` or a dead end; ``budget`` is shared, in/out."""
-    first_len = graph.lane(start.lane_id).length_m - start.arc_length_m
+    first_len = graph.lane_length_m(start.lane_id) - start.arc_length_m
     paths: list[tuple[int, ...]] = []
     stack: list[tuple[tuple[int, ...], float]] = [((start.lane_id,), first_len)]
     while stack and budget[0] > 0:
@@ -83,7 +83,7 @@ def _dfs_paths(graph: LaneGraph, start: LaneCandidate, reach_m: float, budget: l
             paths.append(path)  # dead end (or only cycles): a short path, masked past its end
             continue
         for succ in sorted(nexts, reverse=True):  # pop order = ascending lane id
-            stack.append((path + (succ,), covered + graph.lane(succ).length_m))
+            stack.append((path + (succ,), covered + graph.lane_length_m(succ)))
     return paths
 
 

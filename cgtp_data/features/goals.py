@@ -51,8 +51,10 @@ def sample_path_goals(
     lane_of_point = []
     for k, lid in enumerate(lane_ids):
         cl = graph.lane(lid).centerline
-        if pieces and np.allclose(pieces[-1][-1], cl[0], atol=1e-6):
-            cl = cl[1:]  # shared joint point
+        if pieces:
+            last = pieces[-1][-1]
+            if abs(last[0] - cl[0, 0]) <= 1e-6 and abs(last[1] - cl[0, 1]) <= 1e-6:
+                cl = cl[1:]  # shared joint point
         pieces.append(cl)
         lane_of_point.append(np.full(len(cl), k, dtype=np.int64))
     pts = np.concatenate(pieces)

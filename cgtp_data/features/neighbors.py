@@ -2,12 +2,54 @@
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
 from cgtp_data.scene import ObjectType, Scene
+from cgtp_data.types import NDArrayBool, NDArrayF32, NDArrayF64, NDArrayI64
 
 
-def select_surrounding(scene: Scene, ego: int, partner: int, num_others: int, min_points: int) -> list[int]:
+@dataclass(frozen=True, eq=False)
+class SceneArrays:
+    """All tracks of a scene stacked once, shared by both agents of the pair.
+
+    Attributes:
+        xy: (N, T_obs, 2) float64, world frame, metres (observed part only).
+        valid: (N, T_obs) bool.
+        type_code: (N,) float32 ``ObjectType.code``.
+        non_vehicle: (N,) bool.
+        num_observed: (N,) int64 observed points.
+        last_xy: (N, 2) float64, each track's last observed position (zeros if none).
+        track_ids: the N ids.
+    """
+
+    xy: NDArrayF64
+    valid: NDArrayBool
+    type_code: NDArrayF32
+    non_vehicle: NDArrayBool
+    num_observed: NDArrayI64
+    last_xy: NDArrayF64
+    track_ids: tuple[str, ...]
+
+    @classmethod
+    def of(cls, scene: Scene) -> SceneArrays:
+        t_obs = scene.t_obs
+        xy = np.stack([t.xy[:t_obs] for t in scene.tracks])
+        valid = np.stack([t.valid[:t_obs] for t in scene.tracks])
+        last_idx = t_obs - 1 - np.argmax(valid[:, ::-1], axis=1)
+        return cls(
+            xy=xy,
+            valid=valid,
+            type_code=np.array([t.object_type.code for t in scene.tracks], dtype=np.float32),
+            non_vehicle=np.array([t.object_type is not ObjectType.VEHICLE for t in scene.tracks], dtype=bool),
+            num_observed=valid.sum(axis=1),
+            last_xy=xy[np.arange(len(xy)), last_idx],
+            track_ids=tuple(t.track_id for t in scene.tracks),
+        )
+
+
+def select_surrounding(arrays: SceneArrays, ego: int, partner: int, num_others: int, min_points: int) -> list[int]:
     """Track indices of the ``num_others`` agents around ``ego``, partner first.
 
     The partner (the other agent of the pair) is always included. The rest are the nearest
@@ -18,18 +60,14 @@ def select_surrounding(scene: Scene, ego: int, partner: int, num_others: int, mi
     Returns:
         list of indices into ``scene.tracks``, length <= num_others, ``[partner, ...]``.
     """
-    t_obs = scene.t_obs
-    ego_xy = scene.tracks[ego].xy[t_obs - 1]
-    keys: list[tuple[int, float, str, int]] = []
-    for k, track in enumerate(scene.tracks):
-        if k in (ego, partner):
-            continue
-        obs_valid = track.valid[:t_obs]
-        idx = np.flatnonzero(obs_valid)
-        if idx.size < min_points:
-            continue
-        last = track.xy[idx[-1]]
-        dist = float(np.hypot(last[0] - ego_xy[0], last[1] - ego_xy[1]))
-        keys.append((0 if track.object_type is ObjectType.VEHICLE else 1, dist, track.track_id, k))
-    keys.sort()
-    return [partner] + [k for *_, k in keys[: num_others - 1]]
+    ego_xy = arrays.xy[ego, -1]
+    eligible = arrays.num_observed >= min_points
+    eligible[[ego, partner]] = False
+    cand = np.flatnonzero(eligible)
+    if cand.size == 0:
+        return [partner]
+    d = arrays.last_xy[cand] - ego_xy
+    dist = np.sqrt((d * d).sum(axis=1))
+    ids = np.array([arrays.track_ids[k] for k in cand])
+    order = np.lexsort((ids, dist, arrays.non_vehicle[cand]))
+    return [partner] + cand[order[: num_others - 1]].tolist()

@@ -14,7 +14,7 @@ from cgtp_data.features.frames import rotate_vectors, to_agent, world_to_agent_t
 from cgtp_data.features.future_lanes import future_lane_paths
 from cgtp_data.features.goals import LaneGoals, sample_path_goals
 from cgtp_data.features.heading import estimate_heading
-from cgtp_data.features.neighbors import select_surrounding
+from cgtp_data.features.neighbors import SceneArrays, select_surrounding
 from cgtp_data.scene import Scene, Track
 from cgtp_data.store.schema import F_A, AgentFeatures, Sample
 from cgtp_data.types import NDArrayBool, NDArrayF32, NDArrayF64, NDArrayI64, NDArrayU8
@@ -51,21 +51,18 @@ def check_pair(scene: Scene, cfg: FeatureConfig) -> None:
 
 
 def _agent_vectors(
-    scene: Scene, order: list[int], transform: NDArrayF64, cfg: FeatureConfig
+    arrays: SceneArrays, order: list[int], transform: NDArrayF64, cfg: FeatureConfig
 ) -> tuple[NDArrayF32, NDArrayBool, tuple[str, ...]]:
     """(O+1, T_obs-1, F_A) vectors of the agents in ``order`` (ego first), agent frame."""
     o1, t_obs = cfg.num_others + 1, cfg.t_obs
-    xy = np.zeros((o1, t_obs, 2), dtype=np.float64)
+    n = len(order)
+    local = np.zeros((o1, t_obs, 2), dtype=np.float64)
     valid = np.zeros((o1, t_obs), dtype=bool)
     types = np.zeros(o1, dtype=np.float32)
-    ids = [""] * o1
-    for row, k in enumerate(order):
-        track = scene.tracks[k]
-        xy[row] = track.xy[:t_obs]
-        valid[row] = track.valid[:t_obs]
-        types[row] = track.object_type.code
-        ids[row] = track.track_id
-    local = to_agent(xy, transform)
+    local[:n] = to_agent(arrays.xy[order], transform)
+    valid[:n] = arrays.valid[order]
+    types[:n] = arrays.type_code[order]
+    ids = tuple(arrays.track_ids[k] for k in order) + ("",) * (o1 - n)
     vvalid = valid[:, :-1] & valid[:, 1:]
     vec = np.zeros((o1, t_obs - 1, F_A), dtype=np.float32)
     vec[:, :, 0:2] = local[:, :-1]
@@ -74,7 +71,7 @@ def _agent_vectors(
     vec[:, :, 5] = types[:, None]
     vec[:, :, 6] = np.arange(o1, dtype=np.float32)[:, None]
     vec[~vvalid] = 0.0
-    return vec, vvalid, tuple(ids)
+    return vec, vvalid, ids
 
 
 def _lane_goals(
@@ -129,8 +126,15 @@ def _goal_arrays(
     return xy.reshape(p * g, 2), valid.reshape(p * g), ids.reshape(p * g), flags.reshape(p * g), lane_valid
 
 
-def build_agent_features(scene: Scene, ego: int, partner: int, cfg: FeatureConfig) -> AgentFeatures:
-    """The block of agent ``ego`` (index into ``scene.tracks``), in its own frame."""
+def build_agent_features(
+    scene: Scene, ego: int, partner: int, cfg: FeatureConfig, arrays: SceneArrays | None = None
+) -> AgentFeatures:
+    """The block of agent ``ego`` (index into ``scene.tracks``), in its own frame.
+
+    ``arrays`` are the scene's stacked tracks (``SceneArrays.of(scene)``), shared by both agents.
+    """
+    if arrays is None:
+        arrays = SceneArrays.of(scene)
     t_obs, t_cur = cfg.t_obs, cfg.t_obs - 1
     track = scene.tracks[ego]
     heading, _ = estimate_heading(track, t_cur, cfg, scene.lane_graph if cfg.use_map else None)
@@ -159,8 +163,8 @@ def build_agent_features(scene: Scene, ego: int, partner: int, cfg: FeatureConfi
             vel_world = np.zeros(2)
     velocity = rotate_vectors(vel_world, transform).astype(np.float32)
 
-    order = [ego] + select_surrounding(scene, ego, partner, cfg.num_others, cfg.min_neighbor_points)
-    vectors, vectors_valid, track_ids = _agent_vectors(scene, order, transform, cfg)
+    order = [ego] + select_surrounding(arrays, ego, partner, cfg.num_others, cfg.min_neighbor_points)
+    vectors, vectors_valid, track_ids = _agent_vectors(arrays, order, transform, cfg)
 
     lanes, fallback = _lane_goals(scene, track, heading, cfg)
     goal_xy, goal_valid, goal_ids, goal_flags, lane_valid = _goal_arrays(lanes, fallback, transform, cfg)
@@ -214,6 +218,7 @@ def build_sample(scene: Scene, cfg: FeatureConfig) -> Sample:
         FeatureError: features came out non-finite.
     """
     check_pair(scene, cfg)
+    arrays = SceneArrays.of(scene)
     return Sample(
         sample_id=scene.sample_id,
         dataset=scene.dataset.value,
@@ -225,6 +230,6 @@ def build_sample(scene: Scene, cfg: FeatureConfig) -> Sample:
         interaction=scene.interaction,
         is_junction=scene.is_junction,
         relation=scene.relation,
-        agent_a=build_agent_features(scene, scene.agent_a, scene.agent_b, cfg),
-        agent_b=build_agent_features(scene, scene.agent_b, scene.agent_a, cfg),
+        agent_a=build_agent_features(scene, scene.agent_a, scene.agent_b, cfg, arrays),
+        agent_b=build_agent_features(scene, scene.agent_b, scene.agent_a, cfg, arrays),
     )

@@ -94,17 +94,21 @@ class LaneGraph:
     def __init__(self, lanes: Iterable[LaneSegment], map_id: str = "") -> None:
         self.map_id = map_id
         self._lanes: dict[int, LaneSegment] = {}
+        self._length_cache: dict[int, float] = {}
         for lane in lanes:
             if lane.lane_id in self._lanes:
                 raise MapFormatError(f"{map_id}: duplicate lane id {lane.lane_id}")
             cl = np.asarray(lane.centerline, dtype=np.float64)
-            if cl.ndim != 2 or cl.shape[0] < 2 or cl.shape[1] != 2 or not np.isfinite(cl).all():
-                raise MapFormatError(
-                    f"{map_id}: lane {lane.lane_id} has a degenerate centerline of shape {cl.shape}"
-                    " (need at least 2 finite (x, y) points)"
-                )
+            if cl.ndim != 2 or cl.shape[0] < 2 or cl.shape[1] != 2:
+                raise self._degenerate(lane.lane_id, cl.shape)
             self._lanes[lane.lane_id] = lane
-        self._build_index()
+        self._build_index()  # also rejects non-finite points, in one pass over the whole map
+
+    def _degenerate(self, lane_id: int, shape: tuple[int, ...]) -> MapFormatError:
+        return MapFormatError(
+            f"{self.map_id}: lane {lane_id} has a degenerate centerline of shape {shape}"
+            " (need at least 2 finite (x, y) points)"
+        )
 
     # ----------------------------------------------------------------------------- access
     def __len__(self) -> int:
@@ -124,22 +128,22 @@ class LaneGraph:
     def lanes(self) -> Sequence[LaneSegment]:
         return [self._lanes[i] for i in self.lane_ids]
 
+    def lane_length_m(self, lane_id: int) -> float:
+        """Centerline length of a lane, metres (cached: the DFS asks for it per expansion)."""
+        length = self._length_cache.get(lane_id)
+        if length is None:
+            length = self._length_cache[lane_id] = self._lanes[lane_id].length_m
+        return length
+
     def successors(self, lane_id: int) -> tuple[int, ...]:
         """Successor ids that exist in this map (dangling references are dropped)."""
         return tuple(s for s in self._lanes[lane_id].successors if s in self._lanes)
 
     # ----------------------------------------------------------------------------- index
     def _build_index(self) -> None:
+        # Vectorised over all segments of the map (a per-segment Python loop cost milliseconds per
+        # map, too much for Argoverse 2, where every scenario brings its own map).
         ids = self.lane_ids
-        starts, ends, lane_idx, seg_s0 = [], [], [], []
-        for k, lid in enumerate(ids):
-            cl = self._lanes[lid].centerline
-            d = np.diff(cl, axis=0)
-            seg_len = np.sqrt((d * d).sum(axis=1))
-            starts.append(cl[:-1])
-            ends.append(cl[1:])
-            lane_idx.append(np.full(len(d), k, dtype=np.int64))
-            seg_s0.append(np.concatenate([[0.0], np.cumsum(seg_len)[:-1]]))
         self._index_lane_ids: NDArrayI64 = np.asarray(ids, dtype=np.int64)
         if not ids:
             self._seg_start = np.zeros((0, 2))
@@ -148,19 +152,41 @@ class LaneGraph:
             self._seg_s0 = np.zeros(0)
             self._cells: dict[tuple[int, int], NDArrayI64] = {}
             return
-        self._seg_start = np.concatenate(starts)
-        self._seg_end = np.concatenate(ends)
-        self._seg_lane = np.concatenate(lane_idx)
-        self._seg_s0 = np.concatenate(seg_s0)
+        centerlines = [np.asarray(self._lanes[lid].centerline, dtype=np.float64) for lid in ids]
+        num_points = np.fromiter((len(cl) for cl in centerlines), dtype=np.int64, count=len(ids))
+        points = np.concatenate(centerlines)
+        finite = np.isfinite(points).all(axis=1)
+        if not finite.all():
+            bad_lane = int(np.searchsorted(np.cumsum(num_points), np.argmin(finite), side="right"))
+            raise self._degenerate(ids[bad_lane], centerlines[bad_lane].shape)
+        # Segment i joins points i and i + 1, except across the boundary between two lanes.
+        within_lane = np.ones(len(points) - 1, dtype=bool)
+        within_lane[np.cumsum(num_points)[:-1] - 1] = False
+        self._seg_start = points[:-1][within_lane]
+        self._seg_end = points[1:][within_lane]
+        num_segs = num_points - 1
+        self._seg_lane = np.repeat(np.arange(len(ids), dtype=np.int64), num_segs)
+        d = self._seg_end - self._seg_start
+        seg_len = np.sqrt((d * d).sum(axis=1))
+        # Arc length at each segment's start, per lane: exclusive cumulative sum restarted per lane.
+        before = np.cumsum(seg_len) - seg_len
+        first_seg = np.cumsum(num_segs) - num_segs
+        self._seg_s0 = before - np.repeat(before[first_seg], num_segs)
         # Each segment goes into every cell its bounding box touches.
         lo = np.floor(np.minimum(self._seg_start, self._seg_end) / GRID_CELL_M).astype(np.int64)
         hi = np.floor(np.maximum(self._seg_start, self._seg_end) / GRID_CELL_M).astype(np.int64)
-        buckets: dict[tuple[int, int], list[int]] = {}
-        for s in range(len(lo)):
-            for cx in range(lo[s, 0], hi[s, 0] + 1):
-                for cy in range(lo[s, 1], hi[s, 1] + 1):
-                    buckets.setdefault((cx, cy), []).append(s)
-        self._cells = {c: np.asarray(v, dtype=np.int64) for c, v in buckets.items()}
+        span_y = hi[:, 1] - lo[:, 1] + 1
+        cells_per_seg = (hi[:, 0] - lo[:, 0] + 1) * span_y
+        seg = np.repeat(np.arange(len(lo), dtype=np.int64), cells_per_seg)
+        k = np.arange(len(seg), dtype=np.int64) - np.repeat(np.cumsum(cells_per_seg) - cells_per_seg, cells_per_seg)
+        cx = lo[seg, 0] + k // span_y[seg]
+        cy = lo[seg, 1] + k % span_y[seg]
+        order = np.lexsort((seg, cy, cx))  # by cell, then segment index (ascending in each cell)
+        cx, cy, seg = cx[order], cy[order], seg[order]
+        new_cell = np.flatnonzero((cx[1:] != cx[:-1]) | (cy[1:] != cy[:-1])) + 1
+        heads = np.concatenate([[0], new_cell])
+        keys = zip(cx[heads].tolist(), cy[heads].tolist(), strict=True)
+        self._cells = dict(zip(keys, np.split(seg, new_cell), strict=True))
 
     def _segments_near(self, xy: NDArrayF64, radius_m: float) -> NDArrayI64:
         lo = np.floor((xy - radius_m) / GRID_CELL_M).astype(np.int64)
