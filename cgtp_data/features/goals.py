@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import weakref
 from dataclasses import dataclass
 
 import numpy as np
@@ -42,39 +43,56 @@ def lane_flag_bits(graph: LaneGraph, lane_id: int) -> int:
     return bits
 
 
+_LaneArrays = tuple[NDArrayF64, NDArrayF64, NDArrayF64, float, int]
+_lane_cache: weakref.WeakKeyDictionary[LaneGraph, dict[int, _LaneArrays]] = weakref.WeakKeyDictionary()
+
+
+def _lane_arrays(graph: LaneGraph, lane_id: int) -> _LaneArrays:
+    """(x, y, cumulative arc length, length, flag bits) of a lane, cached per graph."""
+    cache = _lane_cache.get(graph)
+    if cache is None:
+        cache = _lane_cache[graph] = {}
+    entry = cache.get(lane_id)
+    if entry is None:
+        cl = graph.lane(lane_id).centerline
+        d = np.diff(cl, axis=0)
+        cum = np.concatenate([[0.0], np.cumsum(np.sqrt((d * d).sum(axis=1)))])
+        entry = cache[lane_id] = (cl[:, 0].copy(), cl[:, 1].copy(), cum, float(cum[-1]), lane_flag_bits(graph, lane_id))
+    return entry
+
+
 def sample_path_goals(
     graph: LaneGraph, lane_ids: tuple[int, ...], start_arc_m: float, num_goals: int, spacing_m: float
 ) -> LaneGoals:
     """``num_goals`` points every ``spacing_m`` along the concatenated centerlines of ``lane_ids``,
-    starting at arc length ``start_arc_m`` of the first lane (the agent's projection)."""
-    pieces = []
-    lane_of_point = []
-    for k, lid in enumerate(lane_ids):
-        cl = graph.lane(lid).centerline
-        if pieces:
-            last = pieces[-1][-1]
-            if abs(last[0] - cl[0, 0]) <= 1e-6 and abs(last[1] - cl[0, 1]) <= 1e-6:
-                cl = cl[1:]  # shared joint point
-        pieces.append(cl)
-        lane_of_point.append(np.full(len(cl), k, dtype=np.int64))
-    pts = np.concatenate(pieces)
-    owner = np.concatenate(lane_of_point)
-    seg = np.diff(pts, axis=0)
-    cum = np.concatenate([[0.0], np.cumsum(np.sqrt((seg * seg).sum(axis=1)))])
+    starting at arc length ``start_arc_m`` of the first lane (the agent's projection).
+
+    Linear interpolation along the polyline: on a straight piece consecutive points are exactly
+    ``spacing_m`` apart. A point on a lane joint belongs to the lane it enters.
+    """
     s = start_arc_m + spacing_m * np.arange(num_goals, dtype=np.float64)
-    valid = s <= cum[-1] + 1e-9
-    s_clip = np.minimum(s, cum[-1])
-    # Segment index of each sample; exact on straight pieces, so spacing is exactly spacing_m.
-    seg_idx = np.clip(np.searchsorted(cum, s_clip, side="right") - 1, 0, len(seg) - 1)
-    seg_len = cum[seg_idx + 1] - cum[seg_idx]
-    frac = np.where(seg_len > 0, (s_clip - cum[seg_idx]) / np.where(seg_len > 0, seg_len, 1.0), 0.0)
-    xy = pts[seg_idx] + frac[:, None] * seg[seg_idx]
-    # The lane under a point: the owner of the segment's end point (a segment crossing a joint
-    # belongs to the lane it enters).
-    lane_k = owner[seg_idx + 1]
-    ids = np.asarray(lane_ids, dtype=np.int64)[lane_k]
-    bits = np.array([lane_flag_bits(graph, lid) for lid in lane_ids], dtype=np.uint8)[lane_k]
+    s_end = float(s[-1])
+    xs, ys, cums, lane_start = [], [], [], []
+    offset = 0.0
+    bits_per_lane = []
+    for lid in lane_ids:
+        x, y, cum, length, bits = _lane_arrays(graph, lid)
+        xs.append(x)
+        ys.append(y)
+        cums.append(cum + offset)
+        lane_start.append(offset)
+        bits_per_lane.append(bits)
+        offset += length
+        if offset >= s_end:
+            break
+    total = offset
+    px, py, pc = np.concatenate(xs), np.concatenate(ys), np.concatenate(cums)
+    valid = s <= total + 1e-9
+    xy = np.stack([np.interp(s, pc, px), np.interp(s, pc, py)], axis=1)
+    lane_k = np.searchsorted(np.asarray(lane_start), s, side="right") - 1
+    ids = np.asarray(lane_ids[: len(lane_start)], dtype=np.int64)[lane_k]
+    flags = np.asarray(bits_per_lane, dtype=np.uint8)[lane_k]
     xy[~valid] = 0.0
-    ids = np.where(valid, ids, -1)
-    bits = np.where(valid, bits, 0).astype(np.uint8)
-    return LaneGoals(xy=xy, valid=valid, lane_segment_id=ids, flags=bits)
+    ids[~valid] = -1
+    flags[~valid] = 0
+    return LaneGoals(xy=xy, valid=valid, lane_segment_id=ids, flags=flags)
