@@ -48,6 +48,8 @@ class AdapterOptions:
         use_map: False for ``--no-map``: scenes carry no lane graph.
         split: ``train``/``val``/``test``; ``test`` means no future labels.
         t_obs, t_fut: the time windows of the config.
+        min_history_points: observed points A and B need (besides being valid at step
+            ``t_obs - 1``); ``FeatureConfig.min_history_points``. Adapters reject a scene below it.
     """
 
     raw_dir: Path
@@ -56,6 +58,7 @@ class AdapterOptions:
     split: str
     t_obs: int
     t_fut: int
+    min_history_points: int = 2
 
 
 class DatasetAdapter(ABC):

@@ -1,0 +1,98 @@
+"""Trajectory-prediction metrics as plain functions over numpy arrays (torch tensors are accepted too).
+
+Importable without torch and without the model. Every function documents its shapes, units and
+frames; docs/metrics.md gives the definitions and conventions.
+
+- :mod:`~cgtp_model.metrics.displacement`: joint (over the pair) and marginal minADE / minFDE / MR.
+- :mod:`~cgtp_model.metrics.argoverse`: the official single-agent Argoverse 1 forms (K = 6, brier, p-).
+- :mod:`~cgtp_model.metrics.overlap`: the paper's pair overlap rate OR, and Waymo's true-box overlap.
+- :mod:`~cgtp_model.metrics.cut_in`: the cut-in rate CR and the lane lookup from goal candidates.
+- :mod:`~cgtp_model.metrics.waymo`: Waymo miss rate, minADE/minFDE and mAP with trajectory buckets.
+- :mod:`~cgtp_model.metrics.boxes`: oriented boxes and the exact overlap test.
+"""
+
+from cgtp_model.metrics._arrays import MetricInputError
+from cgtp_model.metrics.argoverse import (
+    ArgoverseOfficialResult,
+    argoverse_official_metrics,
+    argoverse_official_metrics_per_agent,
+)
+from cgtp_model.metrics.boxes import box_corners, boxes_overlap, headings_from_motion, waymo_prediction_headings
+from cgtp_model.metrics.cut_in import CutInResult, EndpointLanePosition, cut_in_rate, endpoint_lane_positions
+from cgtp_model.metrics.displacement import (
+    MISS_THRESHOLD_ARGOVERSE_M,
+    JointDisplacementResult,
+    MarginalDisplacementResult,
+    joint_displacement_metrics,
+    marginal_displacement_metrics,
+    pair_errors,
+)
+from cgtp_model.metrics.overlap import (
+    OverlapResult,
+    agent_to_world_heading,
+    agent_to_world_xy,
+    pair_overlap_rate,
+    waymo_true_box_overlap_rate,
+)
+from cgtp_model.metrics.waymo import (
+    BUCKET_CONSTANTS,
+    WAYMO_STEP_THRESHOLDS,
+    BucketConstants,
+    BucketVersion,
+    StepThresholds,
+    TrajectoryType,
+    WaymoDisplacementResult,
+    WaymoGroundTruth,
+    WaymoMapResult,
+    average_precision,
+    classify_ground_truth,
+    classify_trajectory_type,
+    joint_trajectory_type,
+    speed_scale,
+    subsample_future_to_prediction_rate,
+    waymo_displacement_metrics,
+    waymo_mean_average_precision,
+)
+
+__all__ = [
+    "BUCKET_CONSTANTS",
+    "MISS_THRESHOLD_ARGOVERSE_M",
+    "WAYMO_STEP_THRESHOLDS",
+    "ArgoverseOfficialResult",
+    "BucketConstants",
+    "BucketVersion",
+    "CutInResult",
+    "EndpointLanePosition",
+    "JointDisplacementResult",
+    "MarginalDisplacementResult",
+    "MetricInputError",
+    "OverlapResult",
+    "StepThresholds",
+    "TrajectoryType",
+    "WaymoDisplacementResult",
+    "WaymoGroundTruth",
+    "WaymoMapResult",
+    "agent_to_world_heading",
+    "agent_to_world_xy",
+    "argoverse_official_metrics",
+    "argoverse_official_metrics_per_agent",
+    "average_precision",
+    "box_corners",
+    "boxes_overlap",
+    "classify_ground_truth",
+    "classify_trajectory_type",
+    "cut_in_rate",
+    "endpoint_lane_positions",
+    "headings_from_motion",
+    "joint_displacement_metrics",
+    "joint_trajectory_type",
+    "marginal_displacement_metrics",
+    "pair_errors",
+    "pair_overlap_rate",
+    "speed_scale",
+    "subsample_future_to_prediction_rate",
+    "waymo_displacement_metrics",
+    "waymo_mean_average_precision",
+    "waymo_prediction_headings",
+    "waymo_true_box_overlap_rate",
+]

@@ -1,0 +1,149 @@
+"""Synthetic interactive scenes written by ``cgtp-synth``: Argoverse 1 files plus a sidecar table.
+
+Layout (see :mod:`cgtp_data.datasets.synthetic.sidecar`)::
+
+    <raw_dir>/data/<scene_id>.csv                            Argoverse 1 sequence CSVs (city SYN)
+    <raw_dir>/map/pruned_argoverse_SYN_10001_vector_map.xml  the vector map (default map dir)
+    <raw_dir>/synthetic_scenes.parquet                       interaction, junction flag, A/B boxes
+
+CSV and XML are read exactly as Argoverse 1 (:class:`ArgoverseAdapter`). The sidecar is read once
+per adapter instance and gives the scene's ``interaction``, ``is_junction`` and the box sizes of A
+(the ``AGENT``, the lane keeper) and B (the ``AV``, the agent that cuts in / yields / merges).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import ClassVar
+
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from cgtp_data.datasets.argoverse.adapter import ArgoverseAdapter
+from cgtp_data.datasets.argoverse.csv_reader import read_sequence_csv
+from cgtp_data.datasets.argoverse.map_xml import KNOWN_MAP_IDS
+from cgtp_data.datasets.base import AdapterOptions, SceneSource
+from cgtp_data.datasets.synthetic.sidecar import DATA_DIR, MAP_DIR, SIDECAR_NAME, SIDECAR_SCHEMA, SYNTH_CITY
+from cgtp_data.errors import RawDataError, SceneError
+from cgtp_data.scene import DatasetName, Scene
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class SidecarRow:
+    """The sidecar facts of one synthetic scene (boxes: metres)."""
+
+    interaction: str
+    is_junction: bool
+    near_miss: bool
+    agent_box_length_width_m: tuple[float, float]
+    av_box_length_width_m: tuple[float, float]
+    seed: int
+
+
+class SyntheticAdapter(ArgoverseAdapter):
+    """``cgtp-synth`` output to scenes: Argoverse 1 reading plus the sidecar's labels and boxes."""
+
+    dataset: ClassVar[DatasetName] = DatasetName.SYNTHETIC
+    known_map_ids: ClassVar[Mapping[str, str]] = {**KNOWN_MAP_IDS, SYNTH_CITY: "10001"}
+
+    def __init__(self, options: AdapterOptions) -> None:
+        super().__init__(options)
+        self._sidecar: dict[str, SidecarRow] | None = None
+
+    @property
+    def data_dir(self) -> Path:
+        """``<raw_dir>/data``."""
+        return self.options.raw_dir / DATA_DIR
+
+    @property
+    def map_dir(self) -> Path:
+        """``--map-dir``, else ``<raw_dir>/map``."""
+        return self.options.map_dir if self.options.map_dir is not None else self.options.raw_dir / MAP_DIR
+
+    @property
+    def sidecar_path(self) -> Path:
+        return self.options.raw_dir / SIDECAR_NAME
+
+    def load_scene(self, source: SceneSource) -> Scene:
+        """Read one synthetic scene; its sidecar row gives interaction, junction flag and A/B boxes.
+
+        Raises:
+            RawDataError: bad CSV, or a missing / malformed sidecar table.
+            SceneError: the scene has no sidecar row, or the reasons of :class:`ArgoverseAdapter`.
+            MissingMapError, MapFormatError: as for Argoverse 1.
+        """
+        seq = read_sequence_csv(source.path)
+        scene_id = source.path.stem
+        row = self.sidecar().get(scene_id)
+        if row is None:
+            raise SceneError(
+                f"{source.path}: scene {scene_id!r} has no row in {self.sidecar_path}; the sidecar and the"
+                " CSVs come from different cgtp-synth runs?"
+            )
+        return self._scene_from_sequence(
+            seq,
+            source,
+            boxes={seq.agent_index: row.agent_box_length_width_m, seq.av_index: row.av_box_length_width_m},
+            interaction=row.interaction,
+            is_junction=row.is_junction,
+            extra={"near_miss": str(row.near_miss).lower(), "seed": str(row.seed)},
+        )
+
+    def sidecar(self) -> dict[str, SidecarRow]:
+        """scene id -> sidecar row, read on first use and kept."""
+        if self._sidecar is None:
+            self._sidecar = read_sidecar(self.sidecar_path)
+        return self._sidecar
+
+
+def read_sidecar(path: Path) -> dict[str, SidecarRow]:
+    """Read ``synthetic_scenes.parquet`` (schema :data:`SIDECAR_SCHEMA`).
+
+    Raises:
+        RawDataError: missing or unreadable file, missing columns, nulls, duplicate scene ids,
+            non-positive or non-finite box sizes. The message names the file.
+    """
+    try:
+        table = pq.read_table(path)
+    except FileNotFoundError as exc:
+        raise RawDataError(f"{path}: synthetic sidecar table not found (cgtp-synth writes it next to data/)") from exc
+    except (OSError, pa.ArrowException) as exc:
+        raise RawDataError(f"{path}: cannot read the synthetic sidecar table: {exc}") from exc
+    missing = [name for name in SIDECAR_SCHEMA.names if name not in table.column_names]
+    if missing:
+        raise RawDataError(f"{path}: sidecar table lacks column(s) {missing}; expected {SIDECAR_SCHEMA.names}")
+    table = table.select(SIDECAR_SCHEMA.names)
+    for name in SIDECAR_SCHEMA.names:
+        if table.column(name).null_count:
+            raise RawDataError(f"{path}: sidecar column {name!r} has null values")
+    try:
+        table = table.cast(SIDECAR_SCHEMA)
+    except (pa.ArrowInvalid, pa.ArrowNotImplementedError) as exc:
+        raise RawDataError(f"{path}: sidecar table does not match its schema: {exc}") from exc
+    cols = table.to_pydict()
+    out: dict[str, SidecarRow] = {}
+    for k, scene_id in enumerate(cols["scene_id"]):
+        if scene_id in out:
+            raise RawDataError(f"{path}: scene id {scene_id!r} appears more than once")
+        boxes = (
+            (cols["agent_length_m"][k], cols["agent_width_m"][k]),
+            (cols["av_length_m"][k], cols["av_width_m"][k]),
+        )
+        if not all(math.isfinite(v) and v > 0 for box in boxes for v in box):
+            raise RawDataError(f"{path}: scene {scene_id!r} has a non-positive or non-finite box size {boxes}")
+        out[scene_id] = SidecarRow(
+            interaction=cols["interaction"][k],
+            is_junction=bool(cols["is_junction"][k]),
+            near_miss=bool(cols["near_miss"][k]),
+            agent_box_length_width_m=boxes[0],
+            av_box_length_width_m=boxes[1],
+            seed=int(cols["seed"][k]),
+        )
+    log.info("%s: %d scenes", path, len(out))
+    return out

@@ -1,0 +1,414 @@
+"""Waymo Open Motion adapter: TFRecord files of ``Scenario`` protos to ``Scene``.
+
+One scene source per TFRecord record. Tracks go onto the scene's time grid of
+``t_obs + t_fut`` steps (11 + 80 at 10 Hz by default), the current step being the proto's
+``current_time_index``. The pair is the influencer / reactor of the 2 ``objects_of_interest``
+(see :mod:`cgtp_data.datasets.waymo.relation`), or else the first track to predict and the SDC.
+Lanes come from the ``LaneCenter`` map features, one ``LaneGraph`` per scenario.
+See ``docs/waymo.md`` for every rule.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any, ClassVar, Final
+
+import numpy as np
+from google.protobuf.message import DecodeError
+
+from cgtp_data.datasets.base import AdapterOptions, DatasetAdapter, SceneSource
+from cgtp_data.datasets.waymo import proto
+from cgtp_data.datasets.waymo.relation import AgentPath, PairRelation, classify_pair
+from cgtp_data.datasets.waymo.states import STATE_COLUMNS, state_array, state_array_protobuf
+from cgtp_data.datasets.waymo.tfrecord import read_record, scan_records
+from cgtp_data.errors import MapFormatError, RawDataError, SceneError
+from cgtp_data.maps.lane_graph import LaneGraph, LaneSegment, TurnDirection
+from cgtp_data.scene import DatasetName, ObjectType, Scene, Track
+from cgtp_data.types import NDArrayBool, NDArrayF64
+
+logger = logging.getLogger(__name__)
+
+TFRECORD_GLOB: Final = "*.tfrecord*"
+"""Files listed under ``raw_dir`` (recursively): ``training.tfrecord-00000-of-01000`` and the like."""
+
+TURN_MIN_HEADING_CHANGE_RAD: Final = math.radians(30.0)
+"""An interpolating (junction) lane turning more than this from start to end is LEFT or RIGHT."""
+
+STEP_S: Final = 0.1
+"""Waymo's sampling period (10 Hz); used only to extend timestamps past the end of a short record."""
+
+_OBJECT_TYPES: Final = {
+    1: ObjectType.VEHICLE,
+    2: ObjectType.PEDESTRIAN,
+    3: ObjectType.CYCLIST,
+    4: ObjectType.OTHER,
+}
+
+# Columns of the state array (cgtp_data.datasets.waymo.states.STATE_COLUMNS).
+_X, _Y, _HEADING, _VX, _VY, _LENGTH, _WIDTH, _VALID = range(len(STATE_COLUMNS))
+
+
+class WaymoAdapter(DatasetAdapter):
+    """Waymo Open Motion ``Scenario`` TFRecords (no TensorFlow)."""
+
+    dataset: ClassVar[DatasetName] = DatasetName.WAYMO
+
+    def __init__(self, options: AdapterOptions) -> None:
+        super().__init__(options)
+
+    # ------------------------------------------------------------------------------ listing
+    def list_sources(self) -> list[SceneSource]:
+        """One source per record of every ``*.tfrecord*`` file under ``raw_dir``, sorted.
+
+        A file whose framing breaks at some record still lists the records before it, plus one
+        source at the bad record's offset, so that its failure reaches the error table.
+
+        Raises:
+            RawDataError: ``raw_dir`` is not a directory.
+        """
+        raw_dir = Path(self.options.raw_dir)
+        if not raw_dir.is_dir():
+            raise RawDataError(f"{raw_dir}: Waymo raw directory not found (expected TFRecord files of Scenario protos)")
+        files = sorted(
+            (p for p in raw_dir.rglob(TFRECORD_GLOB) if p.is_file()), key=lambda p: p.relative_to(raw_dir).as_posix()
+        )
+        sources: list[SceneSource] = []
+        for path in files:
+            relative = path.relative_to(raw_dir).as_posix()
+            try:
+                scan = scan_records(path)
+            except RawDataError as exc:
+                logger.warning("%s", exc)
+                sources.append(SceneSource(path=path, relative=relative, record=0, offset=0))
+                continue
+            sources.extend(
+                SceneSource(path=path, relative=relative, record=e.record_index, offset=e.offset) for e in scan.entries
+            )
+            if scan.error is not None and scan.error_record is not None and scan.error_offset is not None:
+                logger.warning("%s (the records before it are kept)", scan.error)
+                sources.append(
+                    SceneSource(path=path, relative=relative, record=scan.error_record, offset=scan.error_offset)
+                )
+        return sources
+
+    # ------------------------------------------------------------------------------ loading
+    def load_scene(self, source: SceneSource) -> Scene:
+        """Read the record of ``source``, build its tracks and map and choose the pair.
+
+        Raises:
+            RawDataError: bad framing or CRC, not a Scenario (e.g. the older tf.Example layout).
+            SceneError: too short a history, no usable pair.
+            MapFormatError: a lane the map cannot hold.
+        """
+        data = read_record(source.path, source.offset, source.record)
+        where = f"{source.path}: record {source.record} at byte offset {source.offset}"
+        scenario = parse_scenario(data, where)
+        return scenario_to_scene(scenario, self.options, source, where, data)
+
+
+def parse_scenario(data: bytes, where: str) -> Any:
+    """Parse one record as a ``Scenario``; recognise the older tf.Example layout with a clear message.
+
+    Raises:
+        RawDataError: not a ``Scenario`` record.
+    """
+    try:
+        scenario = proto.Scenario.FromString(data)
+    except DecodeError as exc:
+        raise RawDataError(_not_a_scenario_message(data, where, f"protobuf: {exc}")) from exc
+    if not scenario.scenario_id and len(scenario.tracks) == 0:
+        raise RawDataError(_not_a_scenario_message(data, where, "no scenario_id and no tracks"))
+    return scenario
+
+
+def _not_a_scenario_message(data: bytes, where: str, detail: str) -> str:
+    keys = _tf_example_keys(data)
+    if keys:
+        shown = ", ".join(repr(k) for k in keys[:4])
+        return (
+            f"{where}: this is a tf.Example record ({len(keys)} features such as {shown}), the older tf.Example"
+            " layout of the Waymo Open Motion dataset, not a Scenario proto. This adapter reads only the"
+            " 'scenario' TFRecords of the dataset: point --raw-dir at those."
+        )
+    return f"{where}: the record is not a waymo.open_dataset.Scenario ({detail})"
+
+
+def _tf_example_keys(data: bytes) -> list[str]:
+    """Feature keys if ``data`` parses as a tf.Example with features, else []."""
+    try:
+        example = proto.TfExample.FromString(data)
+    except DecodeError:
+        return []
+    return sorted(entry.key for entry in example.features.feature)
+
+
+# ---------------------------------------------------------------------------------- scene
+def scenario_to_scene(
+    scenario: Any, options: AdapterOptions, source: SceneSource, where: str, data: bytes | None = None
+) -> Scene:
+    """Build the ``Scene`` of a parsed ``Scenario`` (the adapter's pure core).
+
+    ``data``, the record's bytes, enables the vectorised state decoder (:mod:`.states`).
+
+    Raises:
+        RawDataError, SceneError, MapFormatError: see :meth:`WaymoAdapter.load_scene`.
+    """
+    scene_id = str(scenario.scenario_id)
+    where = f"{where} (scenario {scene_id})"
+    timestamps_all = np.asarray(scenario.timestamps_seconds, dtype=np.float64)
+    num_proto_steps = int(timestamps_all.shape[0])
+    tracks_pb = scenario.tracks
+    if len(tracks_pb) == 0:
+        raise SceneError(f"{where}: the scenario has no tracks")
+    bad = [i for i, tr in enumerate(tracks_pb) if len(tr.states) != num_proto_steps]
+    if bad:
+        raise RawDataError(
+            f"{where}: track {bad[0]} has {len(tracks_pb[bad[0]].states)} states but the scenario has"
+            f" {num_proto_steps} timestamps ({len(bad)} tracks disagree)"
+        )
+    current = int(scenario.current_time_index)
+    t_obs, t_fut = options.t_obs, options.t_fut
+    if current + 1 < t_obs or current >= num_proto_steps:
+        raise SceneError(
+            f"{where}: current_time_index {current} with {num_proto_steps} steps leaves fewer than t_obs={t_obs}"
+            " observed steps"
+        )
+    available_future = num_proto_steps - current - 1
+    has_future = options.split != "test" and available_future > 0 and t_fut > 0
+    if options.split != "test" and available_future == 0 and t_fut > 0:
+        logger.warning("%s: no future steps in a %r split; treated as a test scene", where, options.split)
+    first = current - t_obs + 1
+    num_steps = t_obs + t_fut
+    # Proto steps copied onto the grid: [first, first + take). Without a future (test split) only the
+    # observed ones; the grid keeps its t_fut future steps, all invalid, so every scene has the same shape.
+    take = min(num_steps if has_future else t_obs, num_proto_steps - first)
+    timestamps = np.empty(num_steps, dtype=np.float64)
+    take_times = min(num_steps, num_proto_steps - first)
+    timestamps[:take_times] = timestamps_all[first : first + take_times]
+    if take_times < num_steps:
+        timestamps[take_times:] = timestamps[take_times - 1] + STEP_S * np.arange(1, num_steps - take_times + 1)
+
+    states = state_array(data, len(tracks_pb), num_proto_steps) if data is not None else None  # (N, S, 8)
+    if states is None:
+        states = state_array_protobuf(tracks_pb, num_proto_steps)
+    grid = np.zeros((states.shape[0], num_steps, states.shape[2]), dtype=np.float64)
+    grid[:, :take] = states[:, first : first + take]
+    valid = grid[:, :, _VALID] > 0.5
+    grid[~valid] = 0.0
+
+    tracks = _make_tracks(tracks_pb, grid, valid, t_obs)
+    agent_a, agent_b, relation, pair_extra = choose_pair(scenario, tracks, t_obs, has_future, where)
+    lane_graph = build_lane_graph(scenario, current, scene_id) if options.use_map else None
+
+    extra = {
+        "record": str(source.record),
+        "offset": str(source.offset),
+        "current_time_index": str(current),
+        "sdc_track_id": _track_id_at(tracks, int(scenario.sdc_track_index)),
+        **pair_extra,
+    }
+    return Scene(
+        dataset=DatasetName.WAYMO,
+        split=options.split,
+        scene_id=scene_id,
+        city=scene_id,
+        source_file=source.relative,
+        timestamps_s=timestamps,
+        t_obs=t_obs,
+        tracks=tracks,
+        agent_a=agent_a,
+        agent_b=agent_b,
+        has_future=has_future,
+        lane_graph=lane_graph,
+        relation=relation,
+        extra=extra,
+    )
+
+
+def _make_tracks(tracks_pb: Sequence[Any], grid: NDArrayF64, valid: NDArrayBool, t_obs: int) -> tuple[Track, ...]:
+    """The ``Track`` of every proto track from the (N, T, 8) state grid (each track's arrays are views
+    into one contiguous array per quantity)."""
+    xy = np.ascontiguousarray(grid[:, :, [_X, _Y]])
+    heading = np.ascontiguousarray(grid[:, :, _HEADING])
+    velocity = np.ascontiguousarray(grid[:, :, [_VX, _VY]])
+    boxes = _boxes(grid, valid, t_obs - 1)
+    tracks = []
+    for k, track_pb in enumerate(tracks_pb):
+        type_code = int(track_pb.object_type)
+        tracks.append(
+            Track(
+                track_id=str(int(track_pb.id)),
+                object_type=_OBJECT_TYPES.get(type_code, ObjectType.OTHER),
+                xy=xy[k],
+                valid=valid[k],
+                heading_rad=heading[k],
+                velocity_xy=velocity[k],
+                box_length_width_m=boxes[k],
+                dataset_type=proto.TRACK_TYPE_NAMES.get(type_code, f"TYPE_{type_code}"),
+            )
+        )
+    return tuple(tracks)
+
+
+def _boxes(grid: NDArrayF64, valid: NDArrayBool, current: int) -> list[tuple[float, float] | None]:
+    """(length, width) in metres per track: at the current step, else at the nearest valid step with a
+    positive size (the earlier one on a tie), else None.
+
+    Args:
+        grid: (N, T, 8) state grid. valid: (N, T) bool. current: grid index of the current step.
+    """
+    length, width = grid[:, :, _LENGTH], grid[:, :, _WIDTH]
+    good = valid & (length > 0) & (width > 0)
+    distance = np.where(good, np.abs(np.arange(grid.shape[1]) - current)[None, :], grid.shape[1] + 1)
+    pick = np.argmin(distance, axis=1)
+    rows = np.arange(grid.shape[0])
+    has_box: NDArrayBool = np.asarray(good.any(axis=1), dtype=bool)
+    chosen_l, chosen_w = length[rows, pick], width[rows, pick]
+    return [(float(chosen_l[k]), float(chosen_w[k])) if has_box[k] else None for k in range(grid.shape[0])]
+
+
+def _track_id_at(tracks: Sequence[Track], index: int) -> str:
+    return tracks[index].track_id if 0 <= index < len(tracks) else ""
+
+
+# ---------------------------------------------------------------------------------- pair
+def choose_pair(
+    scenario: Any, tracks: Sequence[Track], t_obs: int, has_future: bool, where: str
+) -> tuple[int, int, str | None, dict[str, str]]:
+    """``(agent_a, agent_b, relation, extra)``: indices into ``tracks`` and the relation label.
+
+    With exactly 2 ``objects_of_interest``: A = influencer, B = reactor, relation for the first
+    object of interest. Otherwise A = first of ``tracks_to_predict``, B = the SDC (or, if that
+    is A, the next track to predict) and no relation.
+
+    Raises:
+        SceneError: an id or index that names no track, or no second agent.
+    """
+    index_of_id = {int(t.track_id): k for k, t in enumerate(tracks)}
+    interest = [int(i) for i in scenario.objects_of_interest]
+    if len(interest) == 2 and interest[0] != interest[1]:
+        missing = [i for i in interest if i not in index_of_id]
+        if missing:
+            raise SceneError(f"{where}: objects_of_interest id {missing[0]} is not a track id")
+        k1, k2 = index_of_id[interest[0]], index_of_id[interest[1]]
+        rel = pair_relation(tracks[k1], tracks[k2], t_obs, has_future)
+        influencer, reactor = (k1, k2) if rel.influencer == 0 else (k2, k1)
+        extra = {
+            "pair_rule": "objects_of_interest",
+            "objects_of_interest": f"{interest[0]},{interest[1]}",
+            "relation_window": "future" if has_future else "observed",
+            "conflict_steps": "" if rel.step_1 is None else f"{rel.step_1},{rel.step_2}",
+            "pair_distance_m": f"{rel.distance_m:.3f}",
+        }
+        return influencer, reactor, rel.relation, extra
+    if len(interest) not in (0, 2):
+        logger.debug("%s: %d objects_of_interest; using tracks_to_predict and the SDC", where, len(interest))
+    predict = [int(r.track_index) for r in scenario.tracks_to_predict]
+    for index in predict:
+        if not 0 <= index < len(tracks):
+            raise SceneError(f"{where}: tracks_to_predict index {index} outside the {len(tracks)} tracks")
+    if not predict:
+        raise SceneError(f"{where}: no tracks_to_predict and not 2 objects_of_interest: no pair to choose")
+    agent_a = predict[0]
+    sdc = int(scenario.sdc_track_index)
+    if 0 <= sdc < len(tracks) and sdc != agent_a:
+        agent_b, rule = sdc, "tracks_to_predict+sdc"
+    elif len(predict) > 1:
+        agent_b, rule = predict[1], "tracks_to_predict"
+    else:
+        raise SceneError(
+            f"{where}: the only track to predict is the SDC (sdc_track_index {sdc}) and there is no other: no pair"
+        )
+    return agent_a, agent_b, None, {"pair_rule": rule}
+
+
+def pair_relation(track_1: Track, track_2: Track, t_obs: int, has_future: bool) -> PairRelation:
+    """The influencer rule on two tracks: their futures from the current step on, or the observed part.
+
+    With a future: paths run from the current step (index ``t_obs - 1``) to the end, reference
+    step 0. Without one (test split): the observed steps, reference step ``t_obs - 1``.
+    """
+    window = slice(t_obs - 1, None) if has_future else slice(0, t_obs)
+    ref_step = 0 if has_future else t_obs - 1
+    return classify_pair(_agent_path(track_1, window), _agent_path(track_2, window), ref_step)
+
+
+def _agent_path(track: Track, window: slice) -> AgentPath:
+    heading = track.heading_rad if track.heading_rad is not None else np.zeros(track.valid.shape[0])
+    box = track.box_length_width_m or track.object_type.default_box_length_width_m
+    return AgentPath(
+        xy=track.xy[window], valid=track.valid[window], heading_rad=heading[window], box_length_width_m=box
+    )
+
+
+# ---------------------------------------------------------------------------------- map
+def build_lane_graph(scenario: Any, current: int, map_id: str) -> LaneGraph:
+    """The ``LaneGraph`` of a scenario's ``LaneCenter`` features.
+
+    ``exit_lanes`` are successors, ``entry_lanes`` predecessors, the first left / right neighbour
+    is kept. ``is_intersection`` is the proto's ``interpolating`` flag; such a lane turning more
+    than 30 degrees is LEFT / RIGHT. ``has_traffic_control``: named by a stop sign, or by a traffic
+    signal state at any step up to the current one. Lanes with fewer than 2 points are dropped.
+
+    Raises:
+        MapFormatError: duplicate lane ids.
+    """
+    controlled: set[int] = set()
+    for feature in scenario.map_features:
+        if feature.WhichOneof("feature_data") == "stop_sign":
+            controlled.update(int(i) for i in feature.stop_sign.lane)
+    for step in scenario.dynamic_map_states[: current + 1]:
+        controlled.update(int(s.lane) for s in step.lane_states)
+
+    lanes: list[LaneSegment] = []
+    dropped = 0
+    for feature in scenario.map_features:
+        if feature.WhichOneof("feature_data") != "lane":
+            continue
+        lane = feature.lane
+        polyline = np.asarray([(p.x, p.y) for p in lane.polyline], dtype=np.float64).reshape(-1, 2)
+        if polyline.shape[0] < 2:
+            dropped += 1
+            continue
+        lane_id = int(feature.id)
+        interpolating = bool(lane.interpolating)
+        lanes.append(
+            LaneSegment(
+                lane_id=lane_id,
+                centerline=polyline,
+                successors=tuple(int(i) for i in lane.exit_lanes),
+                predecessors=tuple(int(i) for i in lane.entry_lanes),
+                left_neighbor=int(lane.left_neighbors[0].feature_id) if len(lane.left_neighbors) else None,
+                right_neighbor=int(lane.right_neighbors[0].feature_id) if len(lane.right_neighbors) else None,
+                is_intersection=interpolating,
+                has_traffic_control=lane_id in controlled,
+                turn_direction=turn_direction(polyline) if interpolating else TurnDirection.NONE,
+            )
+        )
+    if dropped:
+        logger.debug("%s: dropped %d lanes with fewer than 2 points", map_id, dropped)
+    try:
+        return LaneGraph(lanes, map_id=map_id)
+    except MapFormatError as exc:
+        raise MapFormatError(f"scenario {map_id}: {exc}") from exc
+
+
+def turn_direction(polyline: NDArrayF64) -> TurnDirection:
+    """LEFT / RIGHT when the centerline's heading turns by more than 30 degrees, counter-clockwise positive.
+
+    The turn is the sum of the wrapped heading changes between consecutive segments longer than 1 cm.
+    """
+    d = np.diff(polyline, axis=0)
+    seg = d[np.hypot(d[:, 0], d[:, 1]) > 0.01]
+    if seg.shape[0] < 2:
+        return TurnDirection.NONE
+    heading = np.arctan2(seg[:, 1], seg[:, 0])
+    change = float(np.sum((np.diff(heading) + np.pi) % (2 * np.pi) - np.pi))
+    if change > TURN_MIN_HEADING_CHANGE_RAD:
+        return TurnDirection.LEFT
+    if change < -TURN_MIN_HEADING_CHANGE_RAD:
+        return TurnDirection.RIGHT
+    return TurnDirection.NONE

@@ -1,0 +1,522 @@
+"""Validate a feature store before training on it: every problem, with its shard and row.
+
+Checks (each problem is a :class:`Problem` naming the check, the shard and, where it applies, the
+row inside that shard and the sample id):
+
+- ``manifest``: the manifest reads, its schema version is known, no path is listed twice.
+- ``missing_file`` / ``unlisted_file``: a manifest entry with no file; a ``*.parquet`` file under the store
+  that the manifest does not list (``*.tmp`` files of interrupted writes are only noted).
+- ``size`` / ``checksum``: file size and sha256 against the manifest (a truncated file, a flipped byte).
+- ``readable``: the Parquet footer and every row group decode.
+- ``rows``: rows and row groups against the manifest; the error count against the error table.
+- ``schema_version``: the shard's ``cgtp.schema_version`` metadata is one this code reads and the manifest's.
+- ``schema``: the shard's Arrow schema against the ``data_schemas/`` snapshot (names, types, nullability;
+  fixed sizes are the store's dims, checked by ``shape``), and the config hash and dims metadata against
+  the manifest.
+- ``shape``: fixed sizes against the manifest's dims (K = P * G goal candidates, O + 1 agents, P lanes, ...).
+- ``finite``: no NaN or Inf where the masks say the data is valid (and in transforms, boxes, velocities).
+- ``labels``: the target index is -1 or points to a valid candidate; ``lane_valid`` matches the goals.
+- ``unique_id``: no ``sample_id`` appears twice in the store.
+
+Reading is streaming: one row group of one shard at a time. The only state that grows with the store
+is the set of sample ids seen (for uniqueness).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+from collections.abc import Callable, Iterator, Mapping
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any, Final
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+import cgtp_data
+from cgtp_data.errors import CgtpError
+from cgtp_data.store.errors_table import ERROR_SCHEMA
+from cgtp_data.store.manifest import Manifest, ShardEntry, read_manifest
+from cgtp_data.store.schema import (
+    AGENT_COLUMNS,
+    F_A,
+    KNOWN_SCHEMA_VERSIONS,
+    META_CONFIG_HASH,
+    META_DIMS,
+    META_SCHEMA_VERSION,
+    SCHEMA_VERSION,
+    StoreDims,
+    check_schema_version,
+    decode_batch,
+    sample_schema,
+    schema_to_json,
+)
+from cgtp_data.store.writer import TMP_SUFFIX, file_sha256
+
+logger = logging.getLogger(__name__)
+
+DEFAULT_SCHEMA_DIR: Final = Path(cgtp_data.__file__).resolve().parent.parent / "data_schemas"
+"""``data_schemas/`` of a source checkout (the versioned schema snapshots)."""
+
+RowGroupCallback = Callable[[int], None]
+"""Called with the number of rows after each row group is checked (progress bars)."""
+
+
+@dataclass(frozen=True)
+class Problem:
+    """One thing wrong with a store.
+
+    Attributes:
+        check: which check found it (see the module docstring).
+        message: what is wrong, and where relevant what to do.
+        shard: the file, relative to the store (None for store-level problems).
+        row: row index inside ``shard`` (None when the problem is about the whole file).
+        sample_id: the sample at that row, when it could be read.
+    """
+
+    check: str
+    message: str
+    shard: str | None = None
+    row: int | None = None
+    sample_id: str | None = None
+
+    def __str__(self) -> str:
+        where = self.shard or "<store>"
+        if self.row is not None:
+            where += f" row {self.row}"
+        if self.sample_id:
+            where += f" ({self.sample_id})"
+        return f"[{self.check}] {where}: {self.message}"
+
+
+@dataclass
+class ValidationReport:
+    """Outcome of :func:`validate_store`.
+
+    Attributes:
+        schema_reference: what shard schemas were compared with (a snapshot file, or the code).
+        notes: facts worth saying that are not problems (leftover ``.tmp`` files, skipped checks).
+    """
+
+    store: str
+    problems: list[Problem] = field(default_factory=list)
+    shards_listed: int = 0
+    shards_checked: int = 0
+    row_groups_checked: int = 0
+    rows_checked: int = 0
+    rows_listed: int = 0
+    schema_reference: str = ""
+    notes: list[str] = field(default_factory=list)
+
+    @property
+    def ok(self) -> bool:
+        return not self.problems
+
+    def add(self, check: str, message: str, shard: str | None = None, row: int | None = None,
+            sample_id: str | None = None) -> None:
+        self.problems.append(Problem(check, message, shard, row, sample_id))
+
+    def to_dict(self) -> dict[str, Any]:
+        data = asdict(self)
+        data["ok"] = self.ok
+        return data
+
+
+# --------------------------------------------------------------------------- schema snapshot
+def _strip_sizes(desc: Any) -> Any:
+    """A ``schema_to_json`` description with fixed-list sizes removed (they are the store's dims)."""
+    if isinstance(desc, dict):
+        return {k: _strip_sizes(v) for k, v in desc.items() if k != "size"}
+    if isinstance(desc, list):
+        return [_strip_sizes(v) for v in desc]
+    return desc
+
+
+def _snapshot_fields(data: Any) -> tuple[int, list[Any]] | None:
+    """(schema_version, fields) of a snapshot document, or None if it is not one.
+
+    Accepts the bare ``schema_to_json`` form or a wrapper holding it under any key.
+    """
+    if isinstance(data, dict):
+        if isinstance(data.get("fields"), list):
+            return int(data.get("schema_version", SCHEMA_VERSION)), data["fields"]
+        for value in data.values():
+            found = _snapshot_fields(value)
+            if found is not None:
+                if "schema_version" in data and isinstance(data["schema_version"], int):
+                    return data["schema_version"], found[1]
+                return found
+    return None
+
+
+@dataclass(frozen=True)
+class SchemaReference:
+    """The shape-free schema description shards are compared with, and where it came from."""
+
+    source: str
+    fields: list[Any]
+
+
+def load_schema_reference(dims: StoreDims, version: int = SCHEMA_VERSION,
+                          schema_dir: Path | None = None) -> SchemaReference:
+    """The snapshot in ``schema_dir`` (default ``data_schemas/``) for ``version``, else the schema in code.
+
+    Every ``*.json`` file of the folder is tried in sorted order; the first whose ``schema_version``
+    equals ``version`` is used. Without one, ``sample_schema(dims)`` from code is the reference.
+    """
+    folder = DEFAULT_SCHEMA_DIR if schema_dir is None else Path(schema_dir)
+    if folder.is_dir():
+        for path in sorted(folder.glob("*.json")):
+            try:
+                found = _snapshot_fields(json.loads(path.read_text()))
+            except (OSError, ValueError) as exc:
+                logger.warning("%s: not a readable schema snapshot (%s)", path, exc)
+                continue
+            if found is not None and found[0] == version:
+                return SchemaReference(str(path), _strip_sizes(found[1]))
+    code = schema_to_json(sample_schema(dims))["fields"]
+    return SchemaReference(f"sample_schema(dims) in code (no v{version} snapshot in {folder})", _strip_sizes(code))
+
+
+def _field_differences(actual: list[Any], expected: list[Any], prefix: str = "") -> list[str]:
+    """Human list of differences between two shape-free field descriptions."""
+    out: list[str] = []
+    a_by = {f["name"]: f for f in actual}
+    e_by = {f["name"]: f for f in expected}
+    for name in e_by:
+        if name not in a_by:
+            out.append(f"missing field {prefix}{name}")
+    for name in a_by:
+        if name not in e_by:
+            out.append(f"unexpected field {prefix}{name}")
+    for name, e in e_by.items():
+        a = a_by.get(name)
+        if a is None:
+            continue
+        if a.get("nullable") != e.get("nullable"):
+            out.append(f"{prefix}{name}: nullable {a.get('nullable')}, expected {e.get('nullable')}")
+        at, et = a.get("type"), e.get("type")
+        if isinstance(at, dict) and isinstance(et, dict) and "struct" in at and "struct" in et:
+            out.extend(_field_differences(at["struct"], et["struct"], f"{prefix}{name}."))
+        elif at != et:
+            out.append(f"{prefix}{name}: type {json.dumps(at)}, expected {json.dumps(et)}")
+    if not out and [f["name"] for f in actual] != [f["name"] for f in expected]:
+        out.append(f"{prefix or 'top-level '}field order differs")
+    return out
+
+
+def _size_differences(actual: pa.Schema, expected: pa.Schema) -> list[str]:
+    """Fixed-size list sizes that differ between two schemas with the same fields."""
+    out: list[str] = []
+
+    def walk(name: str, a: pa.DataType, e: pa.DataType) -> None:
+        if pa.types.is_struct(a) and pa.types.is_struct(e):
+            e_by = {f.name: f for f in e}
+            for f in a:
+                if f.name in e_by:
+                    walk(f"{name}.{f.name}", f.type, e_by[f.name].type)
+        elif pa.types.is_fixed_size_list(a) and pa.types.is_fixed_size_list(e):
+            if a.list_size != e.list_size:
+                out.append(f"{name}: size {a.list_size}, dims say {e.list_size}")
+            else:
+                walk(name, a.value_type, e.value_type)
+
+    e_top = {f.name: f for f in expected}
+    for f in actual:
+        if f.name in e_top:
+            walk(f.name, f.type, e_top[f.name].type)
+    return out
+
+
+# --------------------------------------------------------------------------- content checks
+def expected_shapes(dims: StoreDims) -> dict[str, tuple[int, ...]]:
+    """Per-sample shape of every fixed-shape agent field (without the leading row axis)."""
+    o1, k = dims.num_agents, dims.num_goals
+    return {
+        "world_to_agent": (3,),
+        "box_length_width": (2,),
+        "history_xy": (dims.t_obs, 2),
+        "history_valid": (dims.t_obs,),
+        "future_xy": (dims.t_fut, 2),
+        "future_valid": (dims.t_fut,),
+        "velocity_xy": (2,),
+        "agent_vectors": (o1, dims.t_obs - 1, F_A),
+        "agent_vectors_valid": (o1, dims.t_obs - 1),
+        "agent_track_ids": (o1,),
+        "lane_valid": (dims.num_lanes,),
+        "goal_xy": (k, 2),
+        "goal_valid": (k,),
+        "goal_lane_segment_id": (k,),
+        "goal_lane_flags": (k,),
+        "goal_target_offset": (2,),
+    }
+
+
+def _bad_rows(values: np.ndarray, valid: np.ndarray | None) -> np.ndarray:
+    """(n,) bool: rows with a non-finite value where ``valid`` (same leading shape) is True."""
+    n = values.shape[0]
+    finite = np.isfinite(values)
+    if valid is not None:
+        extra = finite.ndim - valid.ndim
+        finite = finite.reshape(*valid.shape, -1).all(axis=-1) if extra else finite
+        bad = valid & ~finite
+    else:
+        bad = ~finite
+    return bad.reshape(n, -1).any(axis=1)
+
+
+FINITE_CHECKS: Final = (
+    ("world_to_agent", None),
+    ("box_length_width", None),
+    ("velocity_xy", None),
+    ("history_xy", "history_valid"),
+    ("future_xy", "future_valid"),
+    ("agent_vectors", "agent_vectors_valid"),
+    ("goal_xy", "goal_valid"),
+)
+
+
+def _check_rows(arrays: Mapping[str, np.ndarray], dims: StoreDims, shard: str, first_row: int,
+                report: ValidationReport) -> None:
+    """Shape, finiteness and label checks of one decoded row group; rows reported relative to the shard."""
+    ids = arrays["sample_id"]
+    shapes = expected_shapes(dims)
+    k = dims.num_goals
+    for role in AGENT_COLUMNS:
+        for name, shape in shapes.items():
+            got = arrays[f"{role}.{name}"].shape[1:]
+            if got != shape:
+                report.add("shape", f"{role}.{name} has shape {got}, dims say {shape}", shard)
+                return  # further checks would index out of bounds
+    for role in AGENT_COLUMNS:
+        for name, mask in FINITE_CHECKS:
+            values = arrays[f"{role}.{name}"]
+            valid = arrays[f"{role}.{mask}"] if mask else None
+            for r in np.flatnonzero(_bad_rows(values, valid)):
+                where = f" where {role}.{mask} is True" if mask else ""
+                report.add("finite", f"NaN or Inf in {role}.{name}{where}", shard, first_row + int(r), str(ids[r]))
+        target = arrays[f"{role}.goal_target_index"].astype(np.int64)
+        goal_valid = arrays[f"{role}.goal_valid"]
+        offset_bad = (target >= 0) & ~np.isfinite(arrays[f"{role}.goal_target_offset"]).all(axis=1)
+        for r in np.flatnonzero(offset_bad):
+            report.add("finite", f"NaN or Inf in {role}.goal_target_offset", shard, first_row + int(r), str(ids[r]))
+        out_of_range = (target < -1) | (target >= k)
+        for r in np.flatnonzero(out_of_range):
+            report.add("labels", f"{role}.goal_target_index {int(target[r])} outside [-1, {k})", shard,
+                       first_row + int(r), str(ids[r]))
+        in_range = (target >= 0) & (target < k)
+        rows = np.flatnonzero(in_range)
+        points_invalid = rows[~goal_valid[rows, target[rows]]] if rows.size else rows
+        for r in points_invalid:
+            report.add("labels", f"{role}.goal_target_index {int(target[r])} points to an invalid candidate",
+                       shard, first_row + int(r), str(ids[r]))
+        per_lane = goal_valid.reshape(len(ids), dims.num_lanes, dims.goals_per_lane).any(axis=2)
+        mismatch = (per_lane != arrays[f"{role}.lane_valid"]).any(axis=1)
+        for r in np.flatnonzero(mismatch):
+            report.add("labels", f"{role}.lane_valid disagrees with {role}.goal_valid", shard,
+                       first_row + int(r), str(ids[r]))
+
+
+# --------------------------------------------------------------------------- files
+def _check_entry_file(store: Path, entry: ShardEntry, checksums: bool, report: ValidationReport) -> pq.ParquetFile | None:
+    """Existence, size, checksum, footer, rows and row groups of one listed file; the open file or None."""
+    path = store / entry.path
+    if not path.is_file():
+        report.add("missing_file", "listed in the manifest but not on disk; reprocess or drop it from the manifest",
+                   entry.path)
+        return None
+    size = path.stat().st_size
+    if size != entry.num_bytes:
+        report.add("size", f"{size} bytes on disk, the manifest says {entry.num_bytes} (truncated or rewritten)",
+                   entry.path)
+    if checksums:
+        digest = file_sha256(path)
+        if digest != entry.sha256:
+            report.add("checksum", f"sha256 {digest[:16]}... differs from the manifest's {entry.sha256[:16]}...",
+                       entry.path)
+    try:
+        pf = pq.ParquetFile(path)
+    except (OSError, pa.ArrowException) as exc:
+        report.add("readable", f"not a readable Parquet file ({exc})", entry.path)
+        return None
+    meta = pf.metadata
+    if meta.num_rows != entry.num_rows:
+        report.add("rows", f"{meta.num_rows} rows in the file, the manifest says {entry.num_rows}", entry.path)
+    if meta.num_row_groups != entry.num_row_groups:
+        report.add("rows", f"{meta.num_row_groups} row groups in the file, the manifest says {entry.num_row_groups}",
+                   entry.path)
+    return pf
+
+
+def _check_shard_schema(pf: pq.ParquetFile, entry: ShardEntry, manifest: Manifest, reference: SchemaReference,
+                        report: ValidationReport) -> bool:
+    """Version, metadata and schema of one shard; True if its rows can be decoded with the store's dims."""
+    schema = pf.schema_arrow
+    meta = schema.metadata or {}
+    try:
+        version = check_schema_version(meta, entry.path)
+    except CgtpError as exc:
+        report.add("schema_version", str(exc).removeprefix(f"{entry.path}: "), entry.path)
+        return False
+    if version != manifest.schema_version:
+        report.add("schema_version", f"schema version {version}, the manifest says {manifest.schema_version}",
+                   entry.path)
+        return False
+    decodable = True
+    diffs = _field_differences(schema_to_json(schema)["fields"], reference.fields)  # type: ignore[arg-type]
+    for diff in diffs:
+        report.add("schema", f"{diff} (against {reference.source})", entry.path)
+    if diffs:
+        decodable = False
+    expected = sample_schema(manifest.dims, manifest.config_hash)
+    size_diffs = _size_differences(schema, expected)
+    for diff in size_diffs:
+        report.add("shape", diff, entry.path)
+    if size_diffs:
+        decodable = False
+    if not diffs and not size_diffs and not schema.equals(expected, check_metadata=False):
+        report.add("schema", "schema differs from sample_schema(dims) of the manifest", entry.path)
+        decodable = False
+    raw_dims = meta.get(META_DIMS)
+    if raw_dims is None:
+        report.add("schema", f"no {META_DIMS.decode()} metadata", entry.path)
+    else:
+        try:
+            file_dims = StoreDims.from_json(raw_dims)
+        except (ValueError, TypeError) as exc:
+            report.add("schema", f"unreadable {META_DIMS.decode()} metadata ({exc})", entry.path)
+        else:
+            if file_dims != manifest.dims:
+                report.add("shape", f"dims {file_dims.to_json()} differ from the manifest's {manifest.dims.to_json()}",
+                           entry.path)
+    file_hash = meta.get(META_CONFIG_HASH, b"").decode()
+    if file_hash != manifest.config_hash:
+        report.add("schema", f"config hash {file_hash!r} differs from the manifest's {manifest.config_hash!r}"
+                   " (a shard of another preprocessing run)", entry.path)
+    return decodable
+
+
+def _unlisted_files(store: Path, manifest: Manifest, report: ValidationReport) -> None:
+    listed = {s.path for s in manifest.shards} | {s.path for s in manifest.error_shards}
+    tmp = []
+    for path in sorted(store.rglob("*")):
+        if not path.is_file():
+            continue
+        rel = path.relative_to(store).as_posix()
+        if rel.endswith(TMP_SUFFIX):
+            tmp.append(rel)
+        elif rel.endswith(".parquet") and rel not in listed:
+            report.add("unlisted_file", "Parquet file on disk that the manifest does not list (a shard of an"
+                       " unrecorded or foreign write); readers ignore it: delete it or reprocess", rel)
+    if tmp:
+        report.notes.append(f"{len(tmp)} leftover {TMP_SUFFIX} file(s) of an interrupted write (ignored): "
+                            + ", ".join(tmp[:5]) + (" ..." if len(tmp) > 5 else ""))
+
+
+def _iter_row_groups(pf: pq.ParquetFile, entry: ShardEntry,
+                     report: ValidationReport) -> Iterator[tuple[int, pa.Table]]:
+    """(first row in the shard, table) of each readable row group; unreadable ones become problems."""
+    first = 0
+    for g in range(pf.metadata.num_row_groups):
+        n = pf.metadata.row_group(g).num_rows
+        try:
+            table = pf.read_row_group(g)
+        except (OSError, pa.ArrowException) as exc:
+            report.add("readable", f"row group {g} (rows {first}..{first + n - 1}) does not decode ({exc})",
+                       entry.path, first)
+        else:
+            if table.num_rows != n:
+                report.add("rows", f"row group {g} decodes to {table.num_rows} rows, its footer says {n}",
+                           entry.path, first)
+            yield first, table
+        first += n
+
+
+def validate_store(path: Path | str, checksums: bool = True, content: bool = True,
+                   schema_dir: Path | None = None, on_row_group: RowGroupCallback | None = None) -> ValidationReport:
+    """Run every check of the module docstring over the store at ``path``.
+
+    Args:
+        checksums: compare sha256 of every file with the manifest (reads every byte once).
+        content: decode every row group for shape, finiteness, label and uniqueness checks.
+        schema_dir: where the schema snapshots are (default ``data_schemas/`` of the checkout).
+        on_row_group: progress callback, called with the rows of each checked row group.
+
+    Returns:
+        The report; ``report.ok`` is True when no problem was found. Never raises for a broken store.
+    """
+    store = Path(path)
+    report = ValidationReport(store=str(store))
+    try:
+        manifest = read_manifest(store)
+    except CgtpError as exc:
+        report.add("manifest", str(exc))
+        return report
+    report.shards_listed = len(manifest.shards)
+    report.rows_listed = manifest.num_samples
+    if manifest.schema_version not in KNOWN_SCHEMA_VERSIONS:
+        report.add("manifest", f"schema version {manifest.schema_version} is not one this code reads"
+                   f" {KNOWN_SCHEMA_VERSIONS}; reprocess the store or upgrade cgtp")
+        return report
+    reference = load_schema_reference(manifest.dims, manifest.schema_version, schema_dir)
+    report.schema_reference = reference.source
+    paths = [s.path for s in manifest.shards] + [s.path for s in manifest.error_shards]
+    for dup in sorted({p for p in paths if paths.count(p) > 1}):
+        report.add("manifest", "listed more than once in the manifest", dup)
+    _unlisted_files(store, manifest, report)
+
+    seen: dict[str, tuple[str, int]] = {}
+    for entry in sorted(manifest.shards, key=lambda s: s.path):
+        pf = _check_entry_file(store, entry, checksums, report)
+        if pf is None:
+            continue
+        report.shards_checked += 1
+        if not _check_shard_schema(pf, entry, manifest, reference, report):
+            continue
+        if not content:
+            continue
+        for first, table in _iter_row_groups(pf, entry, report):
+            arrays = decode_batch(table)
+            _check_rows(arrays, manifest.dims, entry.path, first, report)
+            for r, sid in enumerate(arrays["sample_id"].tolist()):
+                prior = seen.get(sid)
+                if prior is None:
+                    seen[sid] = (entry.path, first + r)
+                else:
+                    report.add("unique_id", f"sample id also at {prior[0]} row {prior[1]}", entry.path,
+                               first + r, sid)
+            report.row_groups_checked += 1
+            report.rows_checked += table.num_rows
+            if on_row_group is not None:
+                on_row_group(table.num_rows)
+    if not content:
+        report.notes.append("content checks (finite, labels, unique ids) skipped (--no-content)")
+    if not checksums:
+        report.notes.append("checksums skipped (--no-checksums)")
+
+    error_rows = 0
+    for entry in sorted(manifest.error_shards, key=lambda s: s.path):
+        pf = _check_entry_file(store, entry, checksums, report)
+        if pf is None:
+            continue
+        if pf.schema_arrow.names != ERROR_SCHEMA.names:
+            report.add("schema", f"error table columns {pf.schema_arrow.names}, expected {ERROR_SCHEMA.names}",
+                       entry.path)
+        error_rows += pf.metadata.num_rows
+    if error_rows != manifest.num_errors and all((store / e.path).is_file() for e in manifest.error_shards):
+        report.add("rows", f"error table holds {error_rows} rows, the manifest counts {manifest.num_errors}")
+    return report
+
+
+__all__ = [
+    "DEFAULT_SCHEMA_DIR",
+    "META_SCHEMA_VERSION",
+    "Problem",
+    "SchemaReference",
+    "ValidationReport",
+    "expected_shapes",
+    "load_schema_reference",
+    "validate_store",
+]

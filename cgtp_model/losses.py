@@ -1,0 +1,116 @@
+"""The four CGTP losses (SPEC section 4, "Losses"), each switchable in :class:`LossConfig`.
+
+``L = w_A L_A^g + w_B L_B^g + w_J L_joint^g + w_T L_traj``, over labelled samples only
+(``has_future`` and both target indices valid); invalid candidates and future steps are masked.
+
+- L_A^g: binary cross-entropy of pi(g_A^k) (softmax over valid candidates) against "k is among the
+  ``num_positives`` candidates nearest to A's true endpoint", summed over valid candidates and
+  divided by the number of positives (``goal_bce_norm = "positives"``) or of valid candidates
+  (``"candidates"``, the paper's 1/K); plus the MSE of the predicted offsets at the positives
+  against ``true endpoint - candidate``.
+- L_B^g: the same for B, with A's true endpoint as the query (teacher forcing; see cgtp_model.model).
+- L_joint^g: BCE of the 𝒦² pair scores pi(B|A) pi(A) against 1 at the pair whose candidates best
+  match both true endpoints (summed over pairs / 1 positive, or averaged over pairs for "candidates").
+- L_traj: MSE of the teacher-forced rollouts against the true futures of both agents, over valid steps.
+
+MSE is the mean over coordinates (x, y) of the squared error, in metres squared.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import torch
+
+from cgtp_model.config import LossConfig
+from cgtp_model.data import AgentBatch, PairBatch
+from cgtp_model.outputs import TrainOutput
+
+LOG_ONE_MINUS_EPS = math.log1p(-1e-6)
+
+
+@dataclass
+class LossTerms:
+    """Weighted total and the unweighted terms (zero tensors for switched-off terms)."""
+
+    total: torch.Tensor
+    goal_a: torch.Tensor
+    goal_b: torch.Tensor
+    joint: torch.Tensor
+    traj: torch.Tensor
+
+    def as_floats(self) -> dict[str, float]:
+        return {"loss": float(self.total.detach()), "goal_a": float(self.goal_a.detach()),
+                "goal_b": float(self.goal_b.detach()), "joint": float(self.joint.detach()),
+                "traj": float(self.traj.detach())}
+
+
+def _bce_from_log_prob(log_p: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+    """Elementwise BCE of probabilities given as logs (stable near 0 and 1)."""
+    log_p = log_p.clamp(max=LOG_ONE_MINUS_EPS)
+    log_1mp = torch.log1p(-torch.exp(log_p))
+    return -(target * log_p + (1.0 - target) * log_1mp)
+
+
+def _masked_mean(x: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    mask = mask.to(x.dtype)
+    return (x * mask).sum() / mask.sum().clamp(min=1.0)
+
+
+def goal_loss(log_prob: torch.Tensor, positive_index: torch.Tensor, positive_offset: torch.Tensor,
+              agent: AgentBatch, sample_mask: torch.Tensor, norm: str) -> torch.Tensor:
+    """L_i^g for one agent.
+
+    Args:
+        log_prob: (B, K) log pi over candidates. positive_index: (B, S). positive_offset: (B, S, 2).
+        agent: the agent's batch block (candidates, validity, endpoint). sample_mask: (B,) labelled.
+        norm: "positives" or "candidates" (see the module docstring).
+    """
+    valid = agent.goal_valid & sample_mask[:, None]
+    pos_valid = torch.gather(agent.goal_valid, 1, positive_index) & sample_mask[:, None]
+    target = torch.zeros_like(log_prob)
+    target.scatter_(1, positive_index, pos_valid.to(log_prob.dtype))
+    bce = _bce_from_log_prob(log_prob, target) * valid.to(log_prob.dtype)
+    denom = pos_valid.sum(dim=1) if norm == "positives" else valid.sum(dim=1)
+    per_sample = bce.sum(dim=1) / denom.clamp(min=1).to(log_prob.dtype)
+    cls = _masked_mean(per_sample, sample_mask & (denom > 0))
+    cand = torch.gather(agent.goal_xy, 1, positive_index[..., None].expand(-1, -1, 2))
+    offset_target = agent.true_endpoint[:, None, :] - cand
+    sq = ((positive_offset - offset_target) ** 2).mean(dim=-1)
+    return cls + _masked_mean(sq, pos_valid)
+
+
+def joint_loss(joint_log_score: torch.Tensor, joint_target: torch.Tensor, sample_mask: torch.Tensor,
+               norm: str) -> torch.Tensor:
+    """L_joint^g: (B, M) log pair scores, (B,) target pair, (B,) labelled."""
+    target = torch.zeros_like(joint_log_score)
+    target.scatter_(1, joint_target[:, None], 1.0)
+    bce = _bce_from_log_prob(joint_log_score, target)
+    per_sample = bce.sum(dim=1) if norm == "positives" else bce.mean(dim=1)
+    return _masked_mean(per_sample, sample_mask)
+
+
+def trajectory_loss(traj: torch.Tensor, agent: AgentBatch, sample_mask: torch.Tensor) -> torch.Tensor:
+    """MSE of (B, T, 2) predictions against the agent's future over valid steps of labelled samples."""
+    sq = ((traj.float() - agent.future_xy) ** 2).mean(dim=-1)
+    return _masked_mean(sq, agent.future_valid & sample_mask[:, None])
+
+
+def compute_losses(out: TrainOutput, batch: PairBatch, config: LossConfig) -> LossTerms:
+    """All terms for one batch; switched-off terms are zero and take no part in the total."""
+    mask = batch.labelled
+    zero = out.a_log_prob.new_zeros(())
+    goal_a = (goal_loss(out.a_log_prob, out.a_positive_index, out.a_positive_offset, batch.a, mask,
+                        config.goal_bce_norm) if config.goal_a else zero)
+    goal_b = (goal_loss(out.b_log_prob, out.b_positive_index, out.b_positive_offset, batch.b, mask,
+                        config.goal_bce_norm) if config.goal_b else zero)
+    joint = zero
+    if config.joint and out.joint_log_score is not None and out.joint_target is not None:
+        joint = joint_loss(out.joint_log_score, out.joint_target, mask, config.goal_bce_norm)
+    traj = zero
+    if config.traj:
+        traj = 0.5 * (trajectory_loss(out.traj_a, batch.a, mask) + trajectory_loss(out.traj_b, batch.b, mask))
+    total = (config.weight_goal_a * goal_a + config.weight_goal_b * goal_b + config.weight_joint * joint
+             + config.weight_traj * traj)
+    return LossTerms(total=total, goal_a=goal_a, goal_b=goal_b, joint=joint, traj=traj)

@@ -1,0 +1,179 @@
+"""The CGTP network: GoINet + CGPNet + GTFNet (paper section IV).
+
+:class:`CGTPModel.forward` is the teacher-forced training pass (returns :class:`TrainOutput`);
+:meth:`CGTPModel.predict` is inference (returns :class:`PairPrediction`). The TNT baseline
+(``cgtp_model.baselines.tnt``) is the same class with the conditional query and the trajectory
+interaction switched off.
+
+Training queries (decision, see docs/model.md):
+- L_B^g is teacher-forced: B's conditional distribution and offsets are evaluated with A's *true*
+  endpoint as the query. The paper averages L_B^g over the 𝒦 queries, all of which are A's true
+  endpoint under teacher forcing, so one evaluation is the same average.
+- L_joint^g needs the 25 pair scores as at inference: A's top 𝒦 predicted goals (candidate + offset,
+  detached) are the queries, B's top 𝒦 under each give the pairs, scored pi(B|A) pi(A); gradients
+  reach both seg heads through the scores. Computed only when the joint loss is on.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+from cgtp_data.store.schema import F_A, F_L, StoreDims
+from cgtp_model.config import LossConfig, ModelConfig
+from cgtp_model.data import AgentBatch, PairBatch
+from cgtp_model.modules.cgpnet import NEG_LOGIT, CGPNet
+from cgtp_model.modules.frames import FrameTransform, frame_transform
+from cgtp_model.modules.goinet import GoINet
+from cgtp_model.modules.gtfnet import GTFNet
+from cgtp_model.modules.targets import nearest_candidates, previous_other_positions
+from cgtp_model.outputs import PairPrediction, SceneEncoding, TrainOutput
+
+
+class CGTPModel(nn.Module):
+    """Conditional goal-oriented trajectory prediction for a pair (A, B).
+
+    Args:
+        dims: the store's shapes (T_fut is the rollout length).
+        config: network sizes. loss: which terms the training pass must prepare.
+        conditional: B's goals conditioned on A's (False: marginal goals, TNT).
+        interactive: the rollout feeds each agent the other's previous position (False: TNT).
+    """
+
+    def __init__(self, dims: StoreDims, config: ModelConfig, loss: LossConfig, conditional: bool = True,
+                 interactive: bool = True) -> None:
+        super().__init__()
+        self.dims = dims
+        self.config = config
+        self.loss_config = loss
+        self.goinet = GoINet(F_A, F_L, config.d_h, config.num_graph_layers)
+        self.cgpnet = CGPNet(self.goinet.d_big_h, config.mlp_hidden, config.top_k, conditional,
+                             config.position_scale_m)
+        self.gtfnet = GTFNet(self.goinet.history_features, config.gru_hidden, config.gru_layers,
+                             config.position_scale_m, interactive)
+
+    @property
+    def conditional(self) -> bool:
+        return self.cgpnet.conditional
+
+    def encode(self, batch: PairBatch) -> tuple[SceneEncoding, SceneEncoding, torch.Tensor, torch.Tensor]:
+        """GoINet and the GRU encoder over A and B together (2B rows); returns enc_a, enc_b, u_a, u_b."""
+        a, b = batch.a, batch.b
+        n = len(batch)
+        enc = self.goinet(
+            torch.cat([a.agent_vectors, b.agent_vectors]),
+            torch.cat([a.agent_vectors_valid, b.agent_vectors_valid]),
+            torch.cat([a.lane_vectors, b.lane_vectors]),
+            torch.cat([a.lane_vectors_valid, b.lane_vectors_valid]),
+        )
+        u = self.gtfnet.encode(torch.cat([a.history_xy, b.history_xy]), torch.cat([a.history_valid, b.history_valid]))
+        return enc.select(slice(0, n)), enc.select(slice(n, None)), u[:n], u[n:]
+
+    def forward(self, batch: PairBatch) -> TrainOutput:
+        """Teacher-forced training pass (labels are read from ``batch``)."""
+        a, b = batch.a, batch.b
+        enc_a, enc_b, u_a, u_b = self.encode(batch)
+        a_to_b = frame_transform(a.world_to_agent, b.world_to_agent)
+        b_to_a = frame_transform(b.world_to_agent, a.world_to_agent)
+        end_a, end_b = a.true_endpoint, b.true_endpoint
+        positives = self.loss_config.num_positives
+        cgp = self.cgpnet
+
+        lp_a = cgp.log_prob(cgp.a_seg, enc_a, a.goal_xy, a.goal_valid)
+        pos_a = nearest_candidates(a.goal_xy, a.goal_valid, end_a, positives)
+        off_a = cgp.offsets(cgp.a_reg, enc_a, a.goal_xy, pos_a)
+        pos_b = nearest_candidates(b.goal_xy, b.goal_valid, end_b, positives)
+        if cgp.conditional:
+            query = a_to_b.apply(end_a[:, None, :])  # (B, 1, 2): A's true endpoint in B's frame
+            lp_b = cgp.log_prob(cgp.b_seg, enc_b, b.goal_xy, b.goal_valid, query)[:, 0]
+            off_b = cgp.offsets(cgp.b_reg, enc_b, b.goal_xy, pos_b[:, None], query)[:, 0]
+        else:
+            lp_b = cgp.log_prob(cgp.b_seg, enc_b, b.goal_xy, b.goal_valid)
+            off_b = cgp.offsets(cgp.b_reg, enc_b, b.goal_xy, pos_b)
+
+        joint, joint_target = None, None
+        if cgp.conditional and self.loss_config.joint:
+            joint, joint_target = self._joint_scores(enc_a, enc_b, a, b, lp_a, end_a, end_b, a_to_b)
+
+        other_for_a = previous_other_positions(b.future_xy, b.future_valid, b_to_a)
+        other_for_b = previous_other_positions(a.future_xy, a.future_valid, a_to_b)
+        traj = self.gtfnet.teacher_forced(
+            torch.cat([end_a, end_b]),
+            torch.cat([enc_a.history_feature, enc_b.history_feature]),
+            torch.cat([u_a, u_b]),
+            torch.cat([other_for_a, other_for_b]),
+        )
+        n = len(batch)
+        return TrainOutput(
+            a_log_prob=lp_a, a_positive_index=pos_a, a_positive_offset=off_a,
+            b_log_prob=lp_b, b_positive_index=pos_b, b_positive_offset=off_b,
+            joint_log_score=joint, joint_target=joint_target,
+            traj_a=traj[:n], traj_b=traj[n:],
+        )
+
+    def _joint_scores(self, enc_a: SceneEncoding, enc_b: SceneEncoding, a: AgentBatch, b: AgentBatch,
+                      lp_a: torch.Tensor, end_a: torch.Tensor, end_b: torch.Tensor,
+                      a_to_b: FrameTransform) -> tuple[torch.Tensor, torch.Tensor]:
+        cgp = self.cgpnet
+        goals_a = cgp.top_goals(lp_a, a.goal_xy, a.goal_valid, cgp.a_reg, enc_a)  # (B, 1, k)
+        query = a_to_b.apply(goals_a.goal_xy[:, 0].detach())
+        lp_bq = cgp.log_prob(cgp.b_seg, enc_b, b.goal_xy, b.goal_valid, query)  # (B, k, K)
+        k = min(cgp.top_k, lp_bq.shape[-1])
+        top_b = lp_bq.topk(k, dim=-1)
+        joint = goals_a.log_prob[:, 0, :, None] + top_b.values  # (B, k, k)
+        n = joint.shape[0]
+        cand_a = torch.gather(a.goal_xy, 1, goals_a.index[:, 0, :, None].expand(-1, -1, 2))  # (B, k, 2)
+        idx_b = top_b.indices.reshape(n, k * k)
+        cand_b = torch.gather(b.goal_xy, 1, idx_b[..., None].expand(-1, -1, 2)).reshape(n, k, k, 2)
+        dist = (torch.linalg.vector_norm(cand_a - end_a[:, None], dim=-1)[:, :, None]
+                + torch.linalg.vector_norm(cand_b - end_b[:, None, None], dim=-1))
+        valid = goals_a.valid[:, 0, :, None] & torch.gather(b.goal_valid, 1, idx_b).reshape(n, k, k)
+        dist = dist.masked_fill(~valid, float("inf"))
+        joint = joint.masked_fill(~valid, NEG_LOGIT)
+        return joint.reshape(n, k * k), dist.reshape(n, k * k).argmin(dim=1)
+
+    @torch.no_grad()
+    def predict(self, batch: PairBatch) -> PairPrediction:
+        """All 𝒦² pairs, rolled out with predicted goals and predicted states, sorted by joint score."""
+        a, b = batch.a, batch.b
+        enc_a, enc_b, u_a, u_b = self.encode(batch)
+        a_to_b = frame_transform(a.world_to_agent, b.world_to_agent)
+        b_to_a = frame_transform(b.world_to_agent, a.world_to_agent)
+        goals_a, goals_b = self.cgpnet(enc_a, enc_b, a.goal_xy, a.goal_valid, b.goal_xy, b.goal_valid, a_to_b)
+        n, q = len(batch), goals_a.index.shape[-1]
+        k = goals_b.index.shape[-1]
+        m = q * k
+        goal_a = goals_a.goal_xy[:, 0, :, None, :].expand(-1, -1, k, -1).reshape(n, m, 2)
+        goal_b = goals_b.goal_xy.reshape(n, m, 2)
+        log_score = (goals_a.log_prob[:, 0, :, None] + goals_b.log_prob).reshape(n, m)
+        valid = (goals_a.valid[:, 0, :, None] & goals_b.valid).reshape(n, m)
+        traj_a, traj_b = self.gtfnet(
+            goal_a.reshape(n * m, 2), goal_b.reshape(n * m, 2),
+            enc_a.history_feature.repeat_interleave(m, 0), enc_b.history_feature.repeat_interleave(m, 0),
+            u_a.repeat_interleave(m, 0), u_b.repeat_interleave(m, 0),
+            a_to_b.repeat_interleave(m), b_to_a.repeat_interleave(m), self.dims.t_fut,
+        )
+        t = self.dims.t_fut
+        score = torch.exp(log_score).masked_fill(~valid, 0.0)
+        order = score.argsort(dim=1, descending=True, stable=True)
+
+        def take(x: torch.Tensor) -> torch.Tensor:
+            return torch.gather(x, 1, order.view(n, m, *([1] * (x.dim() - 2))).expand_as(x))
+
+        pair_index = torch.arange(m, device=score.device).expand(n, m)
+        return PairPrediction(
+            goal_a=take(goal_a), goal_b=take(goal_b),
+            traj_a=take(traj_a.reshape(n, m, t, 2)), traj_b=take(traj_b.reshape(n, m, t, 2)),
+            score=take(score), pair_index=take(pair_index), valid=take(valid),
+        )
+
+
+def build_model(name: str, dims: StoreDims, config: ModelConfig, loss: LossConfig) -> CGTPModel:
+    """The trainable model named ``name`` (``cgtp`` or ``tnt``)."""
+    if name == "cgtp":
+        return CGTPModel(dims, config, loss)
+    if name == "tnt":
+        from cgtp_model.baselines.tnt import TNTModel
+
+        return TNTModel(dims, config, loss)
+    raise ValueError(f"unknown model {name!r}; choose cgtp or tnt")

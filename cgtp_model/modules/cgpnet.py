@@ -1,0 +1,223 @@
+"""CGPNet: goal interactive prediction (paper section IV-B, SPEC section 4).
+
+- Marginal, for A: ``f_A^seg(s_A^{g,q}, g_A^q)`` gives a logit per candidate, ``f_A^reg`` an offset.
+- Conditional, for B: ``f_B^seg(s_B^{g,k}, g_B^k, phi_B(g_A^q))`` and ``f_B^reg``, where
+  ``phi_B(g_A^q)`` is A's goal (candidate + offset) moved into B's frame.
+- All four are 3-layer MLPs (Linear-ReLU-Linear-ReLU-Linear) with 128 hidden units; probabilities
+  are a softmax over the valid candidates.
+- Joint score ``pi(g_B^k, g_A^q) = pi(g_B^k | g_A^q) pi(g_A^q)``: the top 𝒦 = 5 goals of A, each a
+  query for the top 5 goals of B, give 25 pairs, kappa = 5 q + k (0-based here).
+
+A head's first layer is a Linear on the concatenation [node, lane, goal(, query)]; it is applied
+part by part (node features once per lane node, lane features once per lane, queries once per
+query), which is the same function and avoids materialising (N, Q, K, 3 d_H + 4) inputs.
+With ``conditional=False`` B's heads take no query (the TNT baseline).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from torch import nn
+from torch.nn import functional as F
+
+from cgtp_model.modules.frames import FrameTransform
+from cgtp_model.outputs import SceneEncoding
+
+NEG_LOGIT = -1e9
+"""Logit of an invalid candidate (finite, so all-invalid rows give uniform, not NaN, softmax)."""
+
+
+class GoalHead(nn.Module):
+    """One of f^seg / f^reg: a 3-layer MLP over [s^{g,k}, g^k(, query)].
+
+    Args:
+        d_big_h: d_H (s^{g,k} has 3 d_H = [node d_H, lane local+global 2 d_H]).
+        hidden: hidden units (128). out_features: 1 (logit) or 2 (offset). conditional: takes a query.
+        position_scale_m: goals and queries are divided by it.
+    """
+
+    def __init__(self, d_big_h: int, hidden: int, out_features: int, conditional: bool,
+                 position_scale_m: float) -> None:
+        super().__init__()
+        in_features = 3 * d_big_h + 2 + (2 if conditional else 0)
+        self.d_big_h = d_big_h
+        self.conditional = conditional
+        self.scale = position_scale_m
+        self.input = nn.Linear(in_features, hidden)
+        self.hidden = nn.Linear(hidden, hidden)
+        self.output = nn.Linear(hidden, out_features)
+
+    def _weights(self) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor | None]:
+        w = self.input.weight
+        d = self.d_big_h
+        node, lane, goal = w[:, :d], w[:, d : 3 * d], w[:, 3 * d : 3 * d + 2]
+        query = w[:, 3 * d + 2 :] if self.conditional else None
+        return node, lane, goal, query
+
+    def candidate_term(self, enc: SceneEncoding, goal_xy: torch.Tensor) -> torch.Tensor:
+        """First-layer pre-activation of every candidate without the query part.
+
+        Args:
+            enc: N agents' encoding. goal_xy: (N, K, 2) candidates, own frame, metres.
+
+        Returns:
+            (N, K, hidden), bias included.
+        """
+        w_node, w_lane, w_goal, _ = self._weights()
+        n, p, _, _ = enc.lane_node_feature.shape
+        node = F.linear(enc.lane_node_feature, w_node)  # (N, P, G1, H)
+        node = node.index_select(2, enc.goal_node_index)  # (N, P, G, H)
+        lane = F.linear(enc.lane_feature, w_lane)[:, :, None, :]  # (N, P, 1, H)
+        term = (node + lane).reshape(n, -1, node.shape[-1])
+        return term + F.linear(goal_xy / self.scale, w_goal, self.input.bias)
+
+    def gathered_term(self, enc: SceneEncoding, goal_xy: torch.Tensor, index: torch.Tensor) -> torch.Tensor:
+        """The same pre-activation at selected candidates only.
+
+        Args:
+            goal_xy: (N, K, 2). index: (N, S) candidate indices.
+
+        Returns:
+            (N, S, hidden).
+        """
+        w_node, w_lane, w_goal, _ = self._weights()
+        n, p, g1, d = enc.lane_node_feature.shape
+        g = enc.goal_node_index.shape[0]
+        lane_idx = index // g
+        node_idx = lane_idx * g1 + enc.goal_node_index[index % g]
+        nodes = torch.gather(enc.lane_node_feature.reshape(n, p * g1, d), 1, node_idx[..., None].expand(-1, -1, d))
+        lanes = torch.gather(enc.lane_feature, 1, lane_idx[..., None].expand(-1, -1, enc.lane_feature.shape[-1]))
+        goals = torch.gather(goal_xy, 1, index[..., None].expand(-1, -1, 2))
+        return F.linear(nodes, w_node) + F.linear(lanes, w_lane) + F.linear(goals / self.scale, w_goal, self.input.bias)
+
+    def query_term(self, query_xy: torch.Tensor) -> torch.Tensor:
+        """(N, Q, 2) queries (own frame, metres) -> (N, Q, hidden) first-layer contribution."""
+        _, _, _, w_query = self._weights()
+        if w_query is None:
+            raise ValueError("query_term on a marginal head")
+        return F.linear(query_xy / self.scale, w_query)
+
+    def finish(self, pre: torch.Tensor) -> torch.Tensor:
+        """First-layer pre-activation (..., hidden) -> output (..., out_features)."""
+        return self.output(torch.relu(self.hidden(torch.relu(pre))))
+
+
+@dataclass
+class GoalSet:
+    """Top goals of one agent, per query.
+
+    Attributes:
+        index: (B, Q, S) candidate indices. log_prob: (B, Q, S) their log-probabilities.
+        goal_xy: (B, Q, S, 2) candidate + predicted offset, own frame, metres.
+        valid: (B, Q, S) bool, the candidate is valid.
+    """
+
+    index: torch.Tensor
+    log_prob: torch.Tensor
+    goal_xy: torch.Tensor
+    valid: torch.Tensor
+
+
+def masked_log_softmax(logits: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
+    """log-softmax over the last axis restricted to ``valid`` (float32)."""
+    return torch.log_softmax(logits.float().masked_fill(~valid, NEG_LOGIT), dim=-1)
+
+
+class CGPNet(nn.Module):
+    """Goal heads of both agents (see the module docstring).
+
+    Args:
+        d_big_h: d_H of GoINet. hidden: MLP hidden units (128). top_k: 𝒦 (5).
+        conditional: B's heads take A's goal as a query (CGTP) or not (TNT).
+        position_scale_m: input normalisation of positions.
+    """
+
+    def __init__(self, d_big_h: int, hidden: int = 128, top_k: int = 5, conditional: bool = True,
+                 position_scale_m: float = 10.0) -> None:
+        super().__init__()
+        self.top_k = top_k
+        self.conditional = conditional
+        self.a_seg = GoalHead(d_big_h, hidden, 1, False, position_scale_m)
+        self.a_reg = GoalHead(d_big_h, hidden, 2, False, position_scale_m)
+        self.b_seg = GoalHead(d_big_h, hidden, 1, conditional, position_scale_m)
+        self.b_reg = GoalHead(d_big_h, hidden, 2, conditional, position_scale_m)
+
+    # ----------------------------------------------------------------- distributions
+    def log_prob(self, head: GoalHead, enc: SceneEncoding, goal_xy: torch.Tensor, goal_valid: torch.Tensor,
+                 query_xy: torch.Tensor | None = None) -> torch.Tensor:
+        """log pi over candidates.
+
+        Args:
+            head: a seg head. goal_xy (N, K, 2); goal_valid (N, K). query_xy: (N, Q, 2) or None.
+
+        Returns:
+            (N, K) without a query, (N, Q, K) with one; float32.
+        """
+        pre = head.candidate_term(enc, goal_xy)
+        if query_xy is None:
+            return masked_log_softmax(head.finish(pre)[..., 0], goal_valid)
+        pre = pre[:, None] + head.query_term(query_xy)[:, :, None, :]
+        return masked_log_softmax(head.finish(pre)[..., 0], goal_valid[:, None, :])
+
+    def offsets(self, head: GoalHead, enc: SceneEncoding, goal_xy: torch.Tensor, index: torch.Tensor,
+                query_xy: torch.Tensor | None = None) -> torch.Tensor:
+        """Predicted offsets at selected candidates.
+
+        Args:
+            head: a reg head. index: (N, S) without a query, (N, Q, S) with ``query_xy`` (N, Q, 2).
+
+        Returns:
+            (N, S, 2) or (N, Q, S, 2), metres.
+        """
+        if query_xy is None:
+            return head.finish(head.gathered_term(enc, goal_xy, index)).float()
+        n, q, s = index.shape
+        pre = head.gathered_term(enc, goal_xy, index.reshape(n, q * s)).reshape(n, q, s, -1)
+        pre = pre + head.query_term(query_xy)[:, :, None, :]
+        return head.finish(pre).float()
+
+    def top_goals(self, log_prob: torch.Tensor, goal_xy: torch.Tensor, goal_valid: torch.Tensor,
+                  reg: GoalHead, enc: SceneEncoding, query_xy: torch.Tensor | None = None) -> GoalSet:
+        """The top 𝒦 candidates of each distribution, with their regressed goals.
+
+        Args:
+            log_prob: (N, K) or (N, Q, K). query_xy: (N, Q, 2) when log_prob has queries.
+        """
+        lp = log_prob if log_prob.dim() == 3 else log_prob[:, None]
+        k = min(self.top_k, lp.shape[-1])
+        top = lp.topk(k, dim=-1)
+        n, q, _ = top.indices.shape
+        flat_idx = top.indices.reshape(n, q * k)
+        cand = torch.gather(goal_xy, 1, flat_idx[..., None].expand(-1, -1, 2)).reshape(n, q, k, 2)
+        valid = torch.gather(goal_valid, 1, flat_idx).reshape(n, q, k)
+        if query_xy is None:
+            off = self.offsets(reg, enc, goal_xy, flat_idx).reshape(n, q, k, 2)
+        else:
+            off = self.offsets(reg, enc, goal_xy, top.indices, query_xy)
+        return GoalSet(index=top.indices, log_prob=top.values, goal_xy=cand + off, valid=valid)
+
+    # ----------------------------------------------------------------- inference
+    def forward(self, enc_a: SceneEncoding, enc_b: SceneEncoding, goal_xy_a: torch.Tensor,
+                goal_valid_a: torch.Tensor, goal_xy_b: torch.Tensor, goal_valid_b: torch.Tensor,
+                a_to_b: FrameTransform) -> tuple[GoalSet, GoalSet]:
+        """Predict 𝒦 goals of A and, per goal of A, 𝒦 goals of B.
+
+        Returns:
+            (goals of A with Q = 1: index (B, 1, 𝒦) ..., goals of B: (B, 𝒦, 𝒦) ...); the pair (q, k)
+            has joint log-score ``a.log_prob[:, 0, q] + b.log_prob[:, q, k]``.
+        """
+        lp_a = self.log_prob(self.a_seg, enc_a, goal_xy_a, goal_valid_a)
+        goals_a = self.top_goals(lp_a, goal_xy_a, goal_valid_a, self.a_reg, enc_a)
+        if self.conditional:
+            query = a_to_b.apply(goals_a.goal_xy[:, 0])  # (B, 𝒦, 2) in B's frame
+            lp_b = self.log_prob(self.b_seg, enc_b, goal_xy_b, goal_valid_b, query)
+            goals_b = self.top_goals(lp_b, goal_xy_b, goal_valid_b, self.b_reg, enc_b, query)
+        else:
+            lp_b = self.log_prob(self.b_seg, enc_b, goal_xy_b, goal_valid_b)
+            one = self.top_goals(lp_b, goal_xy_b, goal_valid_b, self.b_reg, enc_b)
+            q = goals_a.index.shape[-1]
+            goals_b = GoalSet(*(t.expand(-1, q, *t.shape[2:]) for t in (one.index, one.log_prob, one.goal_xy,
+                                                                         one.valid)))
+        return goals_a, goals_b

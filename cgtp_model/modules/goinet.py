@@ -1,0 +1,166 @@
+"""GoINet: context encoding over vectorised polylines (paper section IV-A, SPEC section 4).
+
+Per agent i (in its own frame):
+
+- a local graph per polyline, L layers; layer l maps every node with ``h_l`` (one Linear, LayerNorm,
+  ReLU, shared by all nodes, l * d_h units) and concatenates the node's own ``h_l`` output with the
+  max-pool of ``h_l`` over the *other* valid nodes of the polyline, so widths are 2 l d_h
+  (32, 64, 96); the polyline's local feature is the max-pool of its layer-L node features (d_H = 96);
+- agent polylines (F_A inputs) and lane polylines (F_L inputs) have different input widths, so each
+  kind has its own local-graph weights (same architecture);
+- one self-attention layer (single head, Q/K/V linear projections, d_k = d_H, softmax over valid
+  polylines) over the O+1+P local features gives the global features;
+- ``s_i^X`` = [local, global] of polyline 0 (i's own history);
+- ``s_i^{g,k}`` = [layer-L feature of the lane node at candidate k, local, global of its lane]. Lane
+  nodes are the G-1 vectors between consecutive candidates: candidate j of a lane maps to the vector
+  starting at it (node j) and the last candidate to the last vector (node G-2), which ends at it.
+  ``s_i^{g,k}`` is never materialised: :class:`SceneEncoding` keeps the node and lane parts and the
+  goal heads project them separately (exactly a Linear on the concatenation).
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import nn
+
+from cgtp_model.outputs import SceneEncoding
+
+
+def max_over_others(h: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
+    """For every node, the max of ``h`` over the *other* valid nodes of its polyline.
+
+    Args:
+        h: (..., V, C) node features. valid: (..., V) bool.
+
+    Returns:
+        (..., V, C); zeros where a node has no other valid node.
+    """
+    neg = torch.finfo(h.dtype).min
+    masked = h.masked_fill(~valid[..., None], neg)
+    if h.shape[-2] < 2:
+        return torch.zeros_like(h)
+    top = masked.topk(2, dim=-2)
+    first, second = top.values[..., 0:1, :], top.values[..., 1:2, :]
+    arg = top.indices[..., 0:1, :]
+    node = torch.arange(h.shape[-2], device=h.device).view(*([1] * (h.dim() - 2)), -1, 1)
+    other = torch.where(node == arg, second, first)
+    return other.masked_fill(other == neg, 0.0)
+
+
+class LocalGraphLayer(nn.Module):
+    """One local-graph layer: ``[h_l(v), max_{v' != v} h_l(v')]`` (width 2 * ``half``)."""
+
+    def __init__(self, in_features: int, half: int) -> None:
+        super().__init__()
+        self.linear = nn.Linear(in_features, half)
+        self.norm = nn.LayerNorm(half)
+
+    def forward(self, x: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
+        """x: (..., V, C_in), valid: (..., V) -> (..., V, 2 half), zeros at invalid nodes."""
+        h = torch.relu(self.norm(self.linear(x)))
+        out = torch.cat([h, max_over_others(h, valid)], dim=-1)
+        return out * valid[..., None].to(out.dtype)
+
+
+class LocalGraph(nn.Module):
+    """L local-graph layers over the nodes of each polyline, then a max-pool to the polyline feature."""
+
+    def __init__(self, in_features: int, d_h: int, num_layers: int) -> None:
+        super().__init__()
+        layers = []
+        width = in_features
+        for layer in range(1, num_layers + 1):
+            layers.append(LocalGraphLayer(width, layer * d_h))
+            width = 2 * layer * d_h
+        self.layers = nn.ModuleList(layers)
+        self.out_features = width
+
+    def forward(self, x: torch.Tensor, valid: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """x: (..., V, F), valid: (..., V).
+
+        Returns:
+            nodes: (..., V, d_H) layer-L node features (zeros where invalid);
+            polyline: (..., d_H) max-pool over valid nodes (zeros for an empty polyline).
+        """
+        for layer in self.layers:
+            x = layer(x, valid)
+        neg = torch.finfo(x.dtype).min
+        pooled = x.masked_fill(~valid[..., None], neg).amax(dim=-2)
+        pooled = pooled.masked_fill(~valid.any(dim=-1)[..., None], 0.0)
+        return x, pooled
+
+
+class GlobalAttention(nn.Module):
+    """One self-attention layer over polyline features: softmax(Q K^T / sqrt(d_k)) V, d_k = d_H."""
+
+    def __init__(self, d_model: int) -> None:
+        super().__init__()
+        self.query = nn.Linear(d_model, d_model)
+        self.key = nn.Linear(d_model, d_model)
+        self.value = nn.Linear(d_model, d_model)
+        self.scale = 1.0 / math.sqrt(d_model)
+
+    def forward(self, h: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
+        """h: (N, S, d), valid: (N, S) -> (N, S, d) global features (zeros for invalid polylines)."""
+        q, k, v = self.query(h), self.key(h), self.value(h)
+        logits = torch.einsum("nsd,ntd->nst", q, k) * self.scale
+        logits = logits.masked_fill(~valid[:, None, :], torch.finfo(logits.dtype).min)
+        att = torch.softmax(logits, dim=-1)
+        out = torch.einsum("nst,ntd->nsd", att, v)
+        return out * valid[..., None].to(out.dtype)
+
+
+class GoINet(nn.Module):
+    """Hierarchical context encoder (see the module docstring).
+
+    Args:
+        agent_features: F_A, width of an agent vector. lane_features: F_L, width of a lane vector.
+        d_h: first-layer half width (16). num_layers: L (3).
+    """
+
+    def __init__(self, agent_features: int, lane_features: int, d_h: int = 16, num_layers: int = 3) -> None:
+        super().__init__()
+        self.agent_graph = LocalGraph(agent_features, d_h, num_layers)
+        self.lane_graph = LocalGraph(lane_features, d_h, num_layers)
+        self.d_big_h = self.agent_graph.out_features
+        self.attention = GlobalAttention(self.d_big_h)
+
+    @property
+    def history_features(self) -> int:
+        """Width of s_i^X (2 d_H)."""
+        return 2 * self.d_big_h
+
+    @property
+    def goal_features(self) -> int:
+        """Width of s_i^{g,k} (3 d_H)."""
+        return 3 * self.d_big_h
+
+    def forward(
+        self,
+        agent_vectors: torch.Tensor,
+        agent_vectors_valid: torch.Tensor,
+        lane_vectors: torch.Tensor,
+        lane_vectors_valid: torch.Tensor,
+    ) -> SceneEncoding:
+        """Encode N agents' scenes.
+
+        Args:
+            agent_vectors: (N, O1, Tv, F_A) float32, own frame; agent_vectors_valid (N, O1, Tv) bool.
+            lane_vectors: (N, P, G1, F_L) float32, own frame; lane_vectors_valid (N, P, G1) bool.
+        """
+        _, agent_local = self.agent_graph(agent_vectors, agent_vectors_valid)
+        lane_nodes, lane_local = self.lane_graph(lane_vectors, lane_vectors_valid)
+        local = torch.cat([agent_local, lane_local], dim=1)
+        poly_valid = torch.cat([agent_vectors_valid.any(-1), lane_vectors_valid.any(-1)], dim=1)
+        poly_valid = poly_valid.clone()
+        poly_valid[:, 0] = True  # the agent's own polyline always attends (a lone point is still the agent)
+        glob = self.attention(local, poly_valid)
+        o1 = agent_vectors.shape[1]
+        history = torch.cat([local[:, 0], glob[:, 0]], dim=-1)
+        lanes = torch.cat([local[:, o1:], glob[:, o1:]], dim=-1)
+        g1 = lane_vectors.shape[2]
+        goal_node = torch.clamp(torch.arange(g1 + 1, device=lane_vectors.device), max=g1 - 1)
+        return SceneEncoding(history_feature=history, lane_node_feature=lane_nodes, lane_feature=lanes,
+                             goal_node_index=goal_node)

@@ -1,0 +1,431 @@
+"""Training loop of ``cgtp-train``: seeded, resumable, CSV + TensorBoard, CPU / CUDA / DDP.
+
+Run directory layout::
+
+    RUN_DIR/
+      config.json            the whole RunConfig and the store identity of this run
+      metrics.csv            one row per epoch (rewritten from the checkpoint's history, so a resumed
+                             run never duplicates or loses rows)
+      tensorboard/           event files (when tensorboard is installed)
+      checkpoints/last.pt    latest state (epoch end, or every ``save_every_steps`` steps)
+      checkpoints/best.pt    lowest validation loss (with --val-shards)
+
+A checkpoint holds only tensors and primitives (``torch.load(..., weights_only=True)`` opens it):
+model, optimiser and scheduler state, the epoch and the step inside it, every RNG state, the full
+config as a dict, the store's schema version, config hash and dims, and the per-epoch history.
+``--resume`` restores all of it and, when the checkpoint was taken inside an epoch, replays that
+epoch's (deterministic) batch order and skips the batches already trained on, so the result equals
+an uninterrupted run.
+
+DDP: under ``torchrun`` (``WORLD_SIZE`` > 1 in the environment) the process group is initialised from
+the environment, the loader splits row groups across ranks, uneven ends are handled with
+``torch.distributed.algorithms.Join``, and only rank 0 writes files.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import csv
+import json
+import logging
+import math
+import os
+import random
+import time
+from collections.abc import Iterator
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any, Final
+
+import numpy as np
+import torch
+from torch import nn
+from tqdm import tqdm
+
+from cgtp_data.errors import ConfigMismatchError, StoreError
+from cgtp_model.config import RunConfig
+from cgtp_model.data import PairBatch, StoreDataset, make_loader
+from cgtp_model.infer import compute_metrics, run_inference
+from cgtp_model.losses import LossTerms, compute_losses
+from cgtp_model.model import CGTPModel, build_model
+
+logger = logging.getLogger(__name__)
+
+CHECKPOINT_FORMAT: Final = "cgtp-checkpoint"
+CHECKPOINT_VERSION: Final = 1
+LOSS_NAMES: Final = ("loss", "goal_a", "goal_b", "joint", "traj")
+
+
+@dataclass(frozen=True)
+class TrainRequest:
+    """What ``cgtp-train`` asks for.
+
+    Attributes:
+        shards: training store. val_shards: validation store or None.
+        out_dir: run directory. config: the whole run config.
+        device: "cpu", "cuda" or "cuda:N". resume: continue from ``out_dir/checkpoints/last.pt``.
+        max_steps: stop (with a checkpoint) after this many optimiser steps in this process (tests).
+        limit_units: read at most this many row groups per epoch (smoke runs).
+        progress: show tqdm bars.
+    """
+
+    shards: Path
+    out_dir: Path
+    config: RunConfig = field(default_factory=RunConfig)
+    val_shards: Path | None = None
+    device: str = "cpu"
+    resume: bool = False
+    max_steps: int | None = None
+    limit_units: int | None = None
+    progress: bool = True
+
+
+@dataclass(frozen=True)
+class TrainSummary:
+    """End-of-run figures."""
+
+    epochs_done: int
+    global_step: int
+    samples: int
+    seconds: float
+    samples_per_s: float
+    last_metrics: dict[str, Any]
+    checkpoint: Path
+    stopped_early: bool
+
+
+def checkpoint_dir(out_dir: Path) -> Path:
+    return out_dir / "checkpoints"
+
+
+# --------------------------------------------------------------------------- RNG state as tensors
+def _rng_state() -> dict[str, Any]:
+    np_state = np.random.get_state()
+    state: dict[str, Any] = {
+        "torch": torch.get_rng_state(),
+        "numpy_keys": torch.from_numpy(np.asarray(np_state[1], dtype=np.int64)),
+        "numpy_pos": int(np_state[2]),
+        "numpy_has_gauss": int(np_state[3]),
+        "numpy_gauss": float(np_state[4]),
+        "python": [list(x) if isinstance(x, tuple) else x for x in random.getstate()],
+    }
+    if torch.cuda.is_available():
+        state["cuda"] = torch.cuda.get_rng_state_all()
+    return state
+
+
+def _set_rng_state(state: dict[str, Any]) -> None:
+    torch.set_rng_state(state["torch"])
+    np.random.set_state(("MT19937", state["numpy_keys"].numpy().astype(np.uint32), state["numpy_pos"],
+                         state["numpy_has_gauss"], state["numpy_gauss"]))
+    py = state["python"]
+    random.setstate((py[0], tuple(py[1]), py[2]))
+    if "cuda" in state and torch.cuda.is_available():
+        torch.cuda.set_rng_state_all(state["cuda"])
+
+
+def seed_everything(seed: int) -> None:
+    random.seed(seed)
+    np.random.seed(seed % 2**32)
+    torch.manual_seed(seed)
+
+
+# --------------------------------------------------------------------------- checkpoints
+def save_checkpoint(path: Path, state: dict[str, Any]) -> None:
+    """Write atomically: ``path.tmp`` then ``os.replace``."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    torch.save(state, tmp)
+    with open(tmp, "rb") as fh:
+        os.fsync(fh.fileno())
+    os.replace(tmp, path)
+
+
+def load_checkpoint(path: Path, map_location: str | torch.device = "cpu") -> dict[str, Any]:
+    """Open a checkpoint without running code (``weights_only=True``).
+
+    Raises:
+        StoreError: missing file or not a CGTP checkpoint.
+    """
+    if not path.is_file():
+        raise StoreError(f"{path}: no checkpoint there")
+    state = torch.load(path, map_location=map_location, weights_only=True)
+    if not isinstance(state, dict) or state.get("format") != CHECKPOINT_FORMAT:
+        raise StoreError(f"{path}: not a {CHECKPOINT_FORMAT} file")
+    if state.get("format_version") != CHECKPOINT_VERSION:
+        raise StoreError(f"{path}: checkpoint format {state.get('format_version')} is not {CHECKPOINT_VERSION}")
+    return state
+
+
+def model_from_checkpoint(state: dict[str, Any], device: torch.device | str = "cpu") -> CGTPModel:
+    """Rebuild the trained model of a checkpoint (dims and config come from the checkpoint)."""
+    from cgtp_data.store.schema import StoreDims
+
+    config = RunConfig.from_dict(state["config"], "checkpoint config")
+    dims = StoreDims(**state["store"]["dims"])
+    model = build_model(config.model_name, dims, config.model, config.loss)
+    model.load_state_dict(state["model"])
+    return model.to(device).eval()
+
+
+# --------------------------------------------------------------------------- distributed
+@dataclass(frozen=True)
+class DistContext:
+    rank: int
+    world_size: int
+    local_rank: int
+
+    @property
+    def is_main(self) -> bool:
+        return self.rank == 0
+
+
+def init_distributed(device: str) -> DistContext:
+    """Initialise DDP from torchrun's environment variables, or a single-process context."""
+    world = int(os.environ.get("WORLD_SIZE", "1"))
+    if world <= 1:
+        return DistContext(0, 1, 0)
+    rank = int(os.environ["RANK"])
+    local = int(os.environ.get("LOCAL_RANK", "0"))
+    backend = "nccl" if device.startswith("cuda") else "gloo"
+    if not torch.distributed.is_initialized():
+        torch.distributed.init_process_group(backend=backend)
+    if device.startswith("cuda"):
+        torch.cuda.set_device(local)
+    return DistContext(rank, world, local)
+
+
+# --------------------------------------------------------------------------- the loop
+class _Meter:
+    """Sample-weighted means of the loss terms over an epoch."""
+
+    def __init__(self) -> None:
+        self.sums = dict.fromkeys(LOSS_NAMES, 0.0)
+        self.count = 0
+
+    def add(self, terms: LossTerms, n: int) -> None:
+        for key, value in terms.as_floats().items():
+            self.sums[key] += value * n
+        self.count += n
+
+    def means(self, prefix: str) -> dict[str, float]:
+        return {f"{prefix}{k}": (v / self.count if self.count else float("nan")) for k, v in self.sums.items()}
+
+
+def _autocast(device: torch.device, enabled: bool) -> contextlib.AbstractContextManager[Any]:
+    if enabled and device.type == "cuda":
+        return torch.autocast("cuda", dtype=torch.bfloat16)
+    return contextlib.nullcontext()
+
+
+def _store_identity(dataset: StoreDataset) -> dict[str, Any]:
+    man = dataset.info.manifest
+    return {"path": str(dataset.info.root), "schema_version": man.schema_version, "config_hash": man.config_hash,
+            "dataset": man.dataset, "split": man.split, "dims": asdict(man.dims)}
+
+
+def _write_csv(path: Path, history: list[dict[str, Any]]) -> None:
+    keys: list[str] = []
+    for row in history:
+        keys.extend(k for k in row if k not in keys)
+    tmp = path.with_name(path.name + ".tmp")
+    with open(tmp, "w", newline="") as fh:
+        writer = csv.DictWriter(fh, fieldnames=keys)
+        writer.writeheader()
+        for row in history:
+            writer.writerow(row)
+    os.replace(tmp, path)
+
+
+def _tensorboard(out_dir: Path) -> Any:
+    try:
+        from torch.utils.tensorboard import SummaryWriter
+    except ImportError:
+        logger.warning("tensorboard is not installed; per-epoch metrics go to metrics.csv only"
+                       " (pip install tensorboard to get event files)")
+        return None
+    return SummaryWriter(str(out_dir / "tensorboard"))
+
+
+def validate(model: CGTPModel, store: Path, config: RunConfig, device: torch.device,
+             limit_units: int | None = None, progress: bool = False) -> dict[str, float]:
+    """Validation losses (teacher-forced) and joint metrics at K = 25 on ``store``."""
+    model.eval()
+    meter = _Meter()
+    dataset = StoreDataset(store, config.infer.batch_size, shuffle=False, rank=0, world_size=1, limit=limit_units)
+    with torch.no_grad():
+        for batch in make_loader(dataset):
+            batch = batch.to(device)
+            with _autocast(device, config.train.amp):
+                out = model(batch)
+            meter.add(compute_losses(out, batch, config.loss), len(batch))
+    row: dict[str, float] = meter.means("val_")
+    acc = run_inference(model, store, config.infer.__class__(num_pairs=25, batch_size=config.infer.batch_size),
+                        device, limit_units=limit_units, progress=progress)
+    metrics = compute_metrics(acc.arrays())
+    if "joint" in metrics:
+        row.update({"val_minADE": metrics["joint"]["minADE"], "val_minFDE": metrics["joint"]["minFDE"],
+                    "val_MR": metrics["joint"]["MR"]})
+    model.train()
+    return row
+
+
+def _batches(loader: torch.utils.data.DataLoader, skip: int) -> Iterator[tuple[int, PairBatch]]:
+    for i, batch in enumerate(loader):
+        if i < skip:
+            continue
+        yield i, batch
+
+
+def train(request: TrainRequest) -> TrainSummary:
+    """Train (or resume) a model on ``request.shards``; see the module docstring."""
+    config = request.config
+    config.validate()
+    tc = config.train
+    dist = init_distributed(request.device)
+    device = torch.device(f"cuda:{dist.local_rank}" if request.device == "cuda" and dist.world_size > 1
+                          else request.device)
+    if device.type == "cuda" and not torch.cuda.is_available():
+        raise StoreError("--device cuda asked for, but torch sees no CUDA device; use --device cpu")
+    out_dir = request.out_dir
+    ckpt_path = checkpoint_dir(out_dir) / "last.pt"
+    seed_everything(tc.seed + dist.rank)
+    if tc.deterministic and device.type == "cpu":
+        torch.use_deterministic_algorithms(True)
+
+    dataset = StoreDataset(request.shards, tc.batch_size, shuffle=True, shuffle_buffer=tc.shuffle_buffer,
+                           seed=tc.seed, rank=dist.rank, world_size=dist.world_size, limit=request.limit_units)
+    store_id = _store_identity(dataset)
+    model = build_model(config.model_name, dataset.dims, config.model, config.loss).to(device)
+    optimizer = torch.optim.Adam(model.parameters(), lr=tc.lr, weight_decay=tc.weight_decay)
+    scheduler = torch.optim.lr_scheduler.StepLR(optimizer, step_size=tc.lr_step_epochs, gamma=tc.lr_gamma)
+
+    epoch, step_in_epoch, global_step = 0, 0, 0
+    history: list[dict[str, Any]] = []
+    best_val = math.inf
+    if request.resume:
+        if ckpt_path.is_file():
+            state = load_checkpoint(ckpt_path, device)
+            saved = RunConfig.from_dict(state["config"], str(ckpt_path))
+            if saved.config_hash() != config.config_hash():
+                raise ConfigMismatchError(
+                    f"{ckpt_path}: the run was started with a different config (hash {saved.config_hash()} vs"
+                    f" {config.config_hash()}); resume with the same --config and flags, or use a new --out")
+            if state["store"]["config_hash"] != store_id["config_hash"]:
+                raise ConfigMismatchError(f"{ckpt_path}: trained on store {state['store']['path']} (config hash"
+                                          f" {state['store']['config_hash']}), not {request.shards}")
+            model.load_state_dict(state["model"])
+            optimizer.load_state_dict(state["optimizer"])
+            scheduler.load_state_dict(state["scheduler"])
+            epoch, step_in_epoch, global_step = state["epoch"], state["step_in_epoch"], state["global_step"]
+            history = list(state["history"])
+            best_val = float(state.get("best_val", math.inf))
+            _set_rng_state(state["rng"])
+            logger.info("resumed %s at epoch %d step %d", ckpt_path, epoch, step_in_epoch)
+        else:
+            logger.warning("--resume: no checkpoint at %s; starting from scratch", ckpt_path)
+
+    train_model: nn.Module = model
+    if tc.compile and device.type == "cuda":
+        train_model = torch.compile(model)  # type: ignore[assignment]
+    if dist.world_size > 1:
+        find_unused = not (config.loss.goal_a and config.loss.goal_b and config.loss.traj)
+        train_model = nn.parallel.DistributedDataParallel(
+            train_model, device_ids=[device.index] if device.type == "cuda" else None,
+            find_unused_parameters=find_unused)
+
+    writer = None
+    if dist.is_main:
+        out_dir.mkdir(parents=True, exist_ok=True)
+        (out_dir / "config.json").write_text(json.dumps({"config": config.to_dict(), "store": store_id,
+                                                         "config_hash": config.config_hash()}, indent=2))
+        writer = _tensorboard(out_dir)
+
+    def state_dict(ep: int, step: int) -> dict[str, Any]:
+        return {
+            "format": CHECKPOINT_FORMAT, "format_version": CHECKPOINT_VERSION, "model_name": config.model_name,
+            "model": model.state_dict(), "optimizer": optimizer.state_dict(), "scheduler": scheduler.state_dict(),
+            "epoch": ep, "step_in_epoch": step, "global_step": global_step, "rng": _rng_state(),
+            "config": config.to_dict(), "config_hash": config.config_hash(), "store": store_id,
+            "history": history, "best_val": best_val,
+        }
+
+    run_start = time.perf_counter()
+    samples_this_run = 0
+    steps_this_run = 0
+    stopped = False
+    model.train()
+    while epoch < tc.epochs and not stopped:
+        dataset.set_epoch(epoch)
+        loader = make_loader(dataset, tc.num_workers, pin_memory=device.type == "cuda")
+        meter = _Meter()
+        epoch_start = time.perf_counter()
+        total_steps = math.ceil(dataset.num_rows_for_rank() / tc.batch_size)
+        join: contextlib.AbstractContextManager[Any] = contextlib.nullcontext()
+        if dist.world_size > 1:
+            from torch.distributed.algorithms.join import Join
+
+            join = Join([train_model])  # type: ignore[list-item]
+        bar = tqdm(total=total_steps, initial=step_in_epoch, desc=f"epoch {epoch + 1}/{tc.epochs}",
+                   unit="batch", disable=not (request.progress and dist.is_main))
+        with join:
+            for i, batch in _batches(loader, step_in_epoch):
+                batch = batch.to(device, non_blocking=True)
+                with _autocast(device, tc.amp):
+                    out = train_model(batch)
+                terms = compute_losses(out, batch, config.loss)
+                optimizer.zero_grad(set_to_none=True)
+                terms.total.backward()
+                if tc.grad_clip_norm > 0:
+                    nn.utils.clip_grad_norm_(model.parameters(), tc.grad_clip_norm)
+                optimizer.step()
+                meter.add(terms, len(batch))
+                global_step += 1
+                steps_this_run += 1
+                samples_this_run += len(batch)
+                step_in_epoch = i + 1
+                bar.update(1)
+                bar.set_postfix({k: f"{v:.3f}" for k, v in terms.as_floats().items()})
+                if dist.is_main and tc.save_every_steps and global_step % tc.save_every_steps == 0:
+                    save_checkpoint(ckpt_path, state_dict(epoch, step_in_epoch))
+                if request.max_steps is not None and steps_this_run >= request.max_steps:
+                    stopped = True
+                    break
+        bar.close()
+        if stopped:
+            if dist.is_main:
+                save_checkpoint(ckpt_path, state_dict(epoch, step_in_epoch))
+            break
+        seconds = time.perf_counter() - epoch_start
+        row: dict[str, Any] = {"epoch": epoch + 1, "lr": optimizer.param_groups[0]["lr"], **meter.means("train_"),
+                               "train_samples": meter.count, "train_samples_per_s": meter.count / max(seconds, 1e-9),
+                               "epoch_seconds": seconds}
+        scheduler.step()
+        epoch += 1
+        step_in_epoch = 0
+        is_best = False
+        if request.val_shards is not None and dist.is_main and (epoch % tc.val_every_epochs == 0
+                                                                or epoch == tc.epochs):
+            row.update(validate(model, request.val_shards, config, device, request.limit_units))
+            if row["val_loss"] < best_val:
+                best_val, is_best = row["val_loss"], True
+        history.append(row)
+        if dist.is_main:
+            save_checkpoint(ckpt_path, state_dict(epoch, 0))
+            if is_best:
+                save_checkpoint(checkpoint_dir(out_dir) / "best.pt", state_dict(epoch, 0))
+            _write_csv(out_dir / "metrics.csv", history)
+            if writer is not None:
+                for key, value in row.items():
+                    if key != "epoch" and isinstance(value, int | float) and value is not None:
+                        writer.add_scalar(key, value, epoch)
+                writer.flush()
+            logger.info("epoch %d: %s", epoch, {k: round(v, 4) if isinstance(v, float) else v for k, v in row.items()})
+    if writer is not None:
+        writer.close()
+    if dist.world_size > 1:
+        torch.distributed.barrier()
+    seconds = time.perf_counter() - run_start
+    return TrainSummary(epochs_done=epoch, global_step=global_step, samples=samples_this_run, seconds=seconds,
+                        samples_per_s=samples_this_run / max(seconds, 1e-9),
+                        last_metrics=history[-1] if history else {}, checkpoint=ckpt_path, stopped_early=stopped)

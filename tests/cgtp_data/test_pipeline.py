@@ -1,0 +1,201 @@
+"""Pipeline: errors recorded, resume after crashes, refusal to mix configs, determinism across -j."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pyarrow.parquet as pq
+import pytest
+
+from cgtp_data import pipeline
+from cgtp_data.config import FeatureConfig
+from cgtp_data.errors import ConfigMismatchError, StoreError
+from cgtp_data.pipeline import (
+    JoblibExecutor,
+    PreprocessRequest,
+    SerialExecutor,
+    chunk_size_for,
+    plan_chunks,
+    process_source,
+    run_preprocess,
+)
+from cgtp_data.scene import Scene
+from cgtp_data.store.manifest import read_manifest
+from cgtp_data.store.reader import FeatureStore
+from cgtp_data.store.schema import Sample
+from tests.cgtp_data.store.fakes import FakeAdapter, small_config, write_sources
+
+
+class Crash(BaseException):
+    """Stands for the process dying: not an ``Exception``, so nothing records it."""
+
+
+def _request(raw: Path, out: Path, **kw: object) -> PreprocessRequest:
+    cfg = kw.pop("config", None) or small_config()
+    return PreprocessRequest(config=cfg, raw_dir=raw, out=out, adapter_cls=FakeAdapter, **kw)  # type: ignore[arg-type]
+
+
+def _ids(out: Path) -> list[str]:
+    return FeatureStore(out).sample_ids()
+
+
+@pytest.mark.unit
+def test_chunks_do_not_depend_on_workers() -> None:
+    assert chunk_size_for(10, 4096) == 64
+    assert chunk_size_for(10_000, 4096) == 625
+    assert chunk_size_for(1_000_000, 4096) == 4096
+    srcs = [object()] * 130
+    assert [len(c) for c in plan_chunks(srcs, 16)] == [64, 64, 2]  # type: ignore[arg-type]
+
+
+@pytest.mark.unit
+def test_process_source_records_each_failure_with_stage(tmp_path: Path) -> None:
+    words = {0: "raw", 1: "scene", 2: "map", 3: "mapfmt", 4: "features", 5: "bug", 6: "ok"}
+    write_sources(tmp_path, 7, words)
+    cfg = small_config()
+    adapter = FakeAdapter(pipeline.AdapterOptions(tmp_path, None, True, "train", 6, 8))
+    from cgtp_data.features.sample import build_sample
+
+    results = [process_source(adapter, s, cfg.features, build_sample) for s in adapter.list_sources()]
+    stages = [(r.stage, r.error_type) for r in results[:6]]  # type: ignore[union-attr]
+    assert stages == [("read", "RawDataError"), ("scene", "SceneError"), ("map", "MissingMapError"),
+                      ("map", "MapFormatError"), ("features", "FeatureError"), ("read", "ZeroDivisionError")]
+    assert all(r.source_file == f"s{i:05d}.scene" and r.source_file in r.reason  # type: ignore[union-attr]
+               for i, r in enumerate(results[:6]))
+    assert isinstance(results[6], Sample)
+
+
+@pytest.mark.integration
+def test_run_writes_samples_errors_and_manifest(tmp_path: Path) -> None:
+    raw, out = tmp_path / "raw", tmp_path / "store"
+    write_sources(raw, 70, {3: "raw", 10: "scene", 41: "map"})
+    summary = run_preprocess(_request(raw, out))
+    assert (summary.num_sources, summary.processed, summary.samples, summary.errors) == (70, 70, 67, 3)
+    assert summary.failures == {"read: RawDataError": 1, "scene: SceneError": 1, "map: MissingMapError": 1}
+    assert summary.complete and summary.bytes_per_sample > 0
+    store = FeatureStore(out)
+    assert store.verify() == []
+    manifest = read_manifest(out)
+    assert manifest.complete and manifest.source_count == 70 and manifest.num_samples == 67
+    assert manifest.config["features"]["t_obs"] == 6 and manifest.dims.goals_per_lane == 20
+    assert sorted(p.name for p in (out / "shards").iterdir()) == sorted(Path(s.path).name for s in manifest.shards)
+    assert [s.path for s in manifest.shards][:2] == ["shards/train-c00000-0000.parquet",
+                                                     "shards/train-c00000-0001.parquet"]
+    errors = store.read_errors().to_pylist()
+    assert sorted(e["source_file"] for e in errors) == ["s00003.scene", "s00010.scene", "s00041.scene"]
+    assert {e["stage"] for e in errors} == {"read", "scene", "map"}
+    ids = _ids(out)
+    assert len(ids) == len(set(ids)) == 67
+
+
+@pytest.mark.integration
+def test_same_content_for_one_and_two_workers(tmp_path: Path) -> None:
+    raw = tmp_path / "raw"
+    write_sources(raw, 150, {7: "scene"})
+    a = run_preprocess(_request(raw, tmp_path / "j1"), SerialExecutor())
+    b = run_preprocess(_request(raw, tmp_path / "j2", num_workers=2), JoblibExecutor(2))
+    assert a.samples == b.samples == 149
+    ma, mb = read_manifest(tmp_path / "j1"), read_manifest(tmp_path / "j2")
+    assert [(s.path, s.num_rows, s.sha256) for s in ma.shards] == [(s.path, s.num_rows, s.sha256) for s in mb.shards]
+    assert FeatureStore(tmp_path / "j1").content_hash() == FeatureStore(tmp_path / "j2").content_hash()
+
+
+def _crashing_featurize(limit: int):  # type: ignore[no-untyped-def]
+    from cgtp_data.features.sample import build_sample
+
+    calls = {"n": 0}
+
+    def featurize(scene: Scene, cfg: FeatureConfig) -> Sample:
+        calls["n"] += 1
+        if calls["n"] > limit:
+            raise Crash("killed")
+        return build_sample(scene, cfg)
+
+    return featurize
+
+
+@pytest.mark.integration
+def test_resume_after_crash_has_no_duplicates_or_gaps(tmp_path: Path) -> None:
+    raw = tmp_path / "raw"
+    write_sources(raw, 100, {5: "raw", 77: "scene"})
+    reference = run_preprocess(_request(raw, tmp_path / "ref"))
+    out = tmp_path / "store"
+    with pytest.raises(Crash):
+        run_preprocess(_request(raw, out, featurize=_crashing_featurize(45)))
+    partial = read_manifest(out)
+    assert not partial.complete and 0 < partial.num_samples < 45
+    assert not list((out / "shards").glob("*.tmp"))
+    assert FeatureStore(out).verify() == []
+    summary = run_preprocess(_request(raw, out))
+    assert summary.complete and summary.skipped > 0 and summary.skipped + summary.processed == 100
+    assert summary.samples == reference.samples == 98 and summary.errors == 2
+    ids = _ids(out)
+    assert len(ids) == len(set(ids)) == 98
+    assert FeatureStore(out).content_hash() == FeatureStore(tmp_path / "ref").content_hash()
+    again = run_preprocess(_request(raw, out))
+    assert again.processed == 0 and again.skipped == 100 and again.samples == 98
+
+
+@pytest.mark.integration
+def test_crash_between_shard_rename_and_journal(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The window where a whole shard exists but its journal entry does not: rerun must not duplicate it."""
+    raw, out = tmp_path / "raw", tmp_path / "store"
+    write_sources(raw, 60)
+    real_write = pipeline._atomic_write_text
+    state = {"journals": 0}
+
+    def dying_write(path: Path, text: str, fsync: bool = True) -> None:
+        if path.suffix == ".json" and path.parent.name == "progress":
+            state["journals"] += 1
+            if state["journals"] == 2:
+                raise Crash("killed after the second shard's rename")
+        real_write(path, text, fsync)
+
+    monkeypatch.setattr(pipeline, "_atomic_write_text", dying_write)
+    with pytest.raises(Crash):
+        run_preprocess(_request(raw, out))
+    monkeypatch.setattr(pipeline, "_atomic_write_text", real_write)
+    on_disk = sorted(p.name for p in (out / "shards").glob("*.parquet"))
+    assert len(on_disk) == 2 and read_manifest(out).num_samples == 16  # the 2nd shard is not listed
+    assert [s.path for s in FeatureStore(out).shards] == ["shards/train-c00000-0000.parquet"]
+    summary = run_preprocess(_request(raw, out))
+    ids = _ids(out)
+    assert summary.samples == 60 and len(ids) == len(set(ids)) == 60
+    assert FeatureStore(out).verify() == []
+
+
+@pytest.mark.integration
+def test_other_config_refuses_unless_overwrite(tmp_path: Path) -> None:
+    raw, out = tmp_path / "raw", tmp_path / "store"
+    write_sources(raw, 20)
+    run_preprocess(_request(raw, out))
+    other = small_config(goals_per_lane=10)
+    with pytest.raises(ConfigMismatchError, match="--overwrite"):
+        run_preprocess(_request(raw, out, config=other))
+    with pytest.raises(ConfigMismatchError, match="sources"):
+        run_preprocess(_request(raw, out, limit=10))
+    summary = run_preprocess(_request(raw, out, config=other, overwrite=True))
+    assert summary.samples == 20 and FeatureStore(out).dims.goals_per_lane == 10
+
+
+@pytest.mark.unit
+def test_refuses_to_overwrite_a_folder_that_is_not_a_store(tmp_path: Path) -> None:
+    raw, out = tmp_path / "raw", tmp_path / "precious"
+    write_sources(raw, 3)
+    out.mkdir()
+    (out / "thesis.tex").write_text("x")
+    with pytest.raises(StoreError, match="not a CGTP store"):
+        run_preprocess(_request(raw, out, overwrite=True))
+    assert (out / "thesis.tex").exists()
+
+
+@pytest.mark.unit
+def test_adapter_built_once_per_worker(tmp_path: Path) -> None:
+    raw, out = tmp_path / "raw", tmp_path / "store"
+    write_sources(raw, 130)
+    pipeline._WORKER_ADAPTER.clear()
+    run_preprocess(_request(raw, out))
+    (adapter,) = pipeline._WORKER_ADAPTER.values()
+    assert isinstance(adapter, FakeAdapter) and adapter.maps_built == 1
+    assert len(read_manifest(out).shards) == 9  # 3 chunks (64, 64, 2) of 16-row shards: 4 + 4 + 1
+    assert pq.ParquetFile(out / read_manifest(out).shards[0].path).metadata.num_row_groups == 2

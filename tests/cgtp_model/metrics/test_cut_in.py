@@ -1,0 +1,66 @@
+"""Cut-in rate on a hand-built two-lane road."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from cgtp_model.metrics import cut_in_rate, endpoint_lane_positions
+
+G = 200
+SPACING = 0.5
+
+
+def _two_lane_candidates(n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A's candidates (A's frame): path 0 along +y at x = 0 (segment 10 for the first 50 m, then 11);
+    path 1 the neighbour lane at x = 3.5 (segment 20)."""
+    y = np.arange(G) * SPACING
+    xy = np.zeros((2 * G, 2))
+    xy[:G, 1] = y
+    xy[G:, 0] = 3.5
+    xy[G:, 1] = y
+    seg = np.concatenate([np.where(np.arange(G) < 100, 10, 11), np.full(G, 20)]).astype(np.int64)
+    valid = np.ones(2 * G, dtype=bool)
+    return np.repeat(xy[None], n, 0), np.repeat(valid[None], n, 0), np.repeat(seg[None], n, 0)
+
+
+@pytest.mark.unit
+def test_cut_in_rate_hand_built() -> None:
+    end_a = np.array([[0.1, 20.2], [0.0, 30.0], [0.0, 20.0], [0.0, 45.0], [0.0, 20.0], [0.0, 20.0]])
+    end_b = np.array([[0.0, 30.0], [0.0, 20.0], [3.5, 30.0], [0.0, 55.0], [0.0, 30.0], [10.0, 30.0]])
+    # 0: same segment, B ahead -> cut-in.   1: B behind.   2: B in the neighbour lane.
+    # 3: A on segment 10, B on segment 11.  4: the top pair overlaps -> excluded.   5: B off every lane.
+    overlaps = np.array([False, False, False, False, True, False])
+    goal_xy, goal_valid, seg = _two_lane_candidates(len(end_a))
+    pos_a, pos_b = endpoint_lane_positions(end_a, end_b, goal_xy, goal_valid, seg)
+    np.testing.assert_array_equal(pos_a.lane_segment_id, [10, 10, 10, 10, 10, 10])
+    np.testing.assert_array_equal(pos_b.lane_segment_id, [10, 10, 20, 11, 10, -1])
+    assert pos_a.along_lane_m[0] == pytest.approx(20.2)  # candidate 40 (20.0 m) plus 0.2 m along the lane
+    assert pos_a.along_index[0] == 40 and pos_a.distance_m[0] == pytest.approx(np.hypot(0.1, 0.2))
+    res = cut_in_rate(overlaps, pos_a.lane_segment_id, pos_b.lane_segment_id, pos_a.along_lane_m, pos_b.along_lane_m)
+    assert res.num_eligible == 5
+    np.testing.assert_array_equal(res.cut_in, [1.0, 0.0, 0.0, 0.0, np.nan, 0.0])
+    assert res.cut_in_rate == pytest.approx(1 / 5)
+
+
+@pytest.mark.unit
+def test_shared_segment_is_compared_along_one_path() -> None:
+    # Two paths from different start lanes merge into segment 30; arc lengths differ by 10 m between
+    # them. A sits on path 0, B is nearer path 1's copy of the segment: it must be re-read on path 0.
+    y = np.arange(G) * SPACING
+    xy = np.zeros((2 * G, 2))
+    xy[:G, 1] = y
+    xy[G:, 1] = y[:G] + 10.0  # path 1 starts 10 m further up the same centreline
+    xy[G:, 0] = 0.01
+    seg = np.full(2 * G, 30, dtype=np.int64)
+    end_a = np.array([[0.0, 40.0]])
+    end_b = np.array([[0.01, 45.0]])
+    pos_a, pos_b = endpoint_lane_positions(end_a, end_b, xy[None], np.ones((1, 2 * G), bool), seg[None])
+    assert pos_b.lane_path_index[0] == pos_a.lane_path_index[0] == 0
+    assert pos_b.along_lane_m[0] == pytest.approx(45.0)
+
+
+@pytest.mark.unit
+def test_no_eligible_sample_gives_nan() -> None:
+    res = cut_in_rate(np.array([True]), np.array([1]), np.array([1]), np.array([0.0]), np.array([1.0]))
+    assert res.num_eligible == 0 and np.isnan(res.cut_in_rate)
