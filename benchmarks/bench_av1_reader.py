@@ -120,8 +120,12 @@ def bench_map(num_lanes: int, repeats: int) -> None:
 def main() -> None:
     shared = Path(os.environ.get("CGTP_SHARED_DATA", REPO_ROOT.parent / "shared" / "data"))
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--csv-dir", type=Path, default=shared / "argoverse1" / "forecasting_sample",
-                        help="folder of sequence CSVs (default: %(default)s)")
+    parser.add_argument(
+        "--csv-dir",
+        type=Path,
+        default=shared / "argoverse1" / "forecasting_sample",
+        help="folder of sequence CSVs (default: %(default)s)",
+    )
     parser.add_argument("--lanes", type=int, default=5000, help="lane segments in the map (default: %(default)s)")
     parser.add_argument("--repeats", type=int, default=5, help="timed repetitions (default: %(default)s)")
     args = parser.parse_args()

@@ -16,6 +16,7 @@ import statistics
 import time
 from collections.abc import Callable
 from dataclasses import replace
+from functools import partial
 from pathlib import Path
 
 from cgtp_data.datasets.argoverse2.adapter import Argoverse2Adapter
@@ -70,12 +71,12 @@ def main(argv: list[str] | None = None) -> int:
         map_file = next(source.path.parent.glob("log_map_archive_*.json"))
         lanes = graph.lanes()
         cells = {
-            "load_scene": _time_ms(lambda s=source: adapter.load_scene(s), args.repeats),
-            "no map": _time_ms(lambda s=source: no_map.load_scene(s), args.repeats),
+            "load_scene": _time_ms(partial(adapter.load_scene, source), args.repeats),
+            "no map": _time_ms(partial(no_map.load_scene, source), args.repeats),
         }
         for b in backends:
-            cells[f"map {b}"] = _time_ms(lambda b=b, f=map_file: read_map_json(f, backend=b), args.repeats)
-        cells["LaneGraph"] = _time_ms(lambda ln=lanes: LaneGraph(ln), args.repeats)
+            cells[f"map {b}"] = _time_ms(partial(read_map_json, map_file, backend=b), args.repeats)
+        cells["LaneGraph"] = _time_ms(partial(LaneGraph, lanes), args.repeats)
         row = [scene.scene_id[:8], str(len(scene.tracks)), str(len(graph))]
         row += [f"{med:.3f} / {best:.3f}" for med, best in cells.values()]
         print(" | ".join(row))

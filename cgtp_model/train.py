@@ -303,6 +303,7 @@ def train(request: TrainRequest) -> TrainSummary:
     epoch, step_in_epoch, global_step = 0, 0, 0
     history: list[dict[str, Any]] = []
     best_val = math.inf
+    resumed_meter: tuple[dict[str, float], int] | None = None
     if request.resume:
         if ckpt_path.is_file():
             state = load_checkpoint(ckpt_path, device)
@@ -320,6 +321,7 @@ def train(request: TrainRequest) -> TrainSummary:
             epoch, step_in_epoch, global_step = state["epoch"], state["step_in_epoch"], state["global_step"]
             history = list(state["history"])
             best_val = float(state.get("best_val", math.inf))
+            resumed_meter = (dict(state["meter_sums"]), int(state["meter_count"]))
             _set_rng_state(state["rng"])
             logger.info("resumed %s at epoch %d step %d", ckpt_path, epoch, step_in_epoch)
         else:
@@ -341,6 +343,8 @@ def train(request: TrainRequest) -> TrainSummary:
                                                          "config_hash": config.config_hash()}, indent=2))
         writer = _tensorboard(out_dir)
 
+    meter = _Meter()
+
     def state_dict(ep: int, step: int) -> dict[str, Any]:
         return {
             "format": CHECKPOINT_FORMAT, "format_version": CHECKPOINT_VERSION, "model_name": config.model_name,
@@ -348,6 +352,7 @@ def train(request: TrainRequest) -> TrainSummary:
             "epoch": ep, "step_in_epoch": step, "global_step": global_step, "rng": _rng_state(),
             "config": config.to_dict(), "config_hash": config.config_hash(), "store": store_id,
             "history": history, "best_val": best_val,
+            "meter_sums": dict(meter.sums) if step > 0 else {}, "meter_count": meter.count if step > 0 else 0,
         }
 
     run_start = time.perf_counter()
@@ -359,6 +364,10 @@ def train(request: TrainRequest) -> TrainSummary:
         dataset.set_epoch(epoch)
         loader = make_loader(dataset, tc.num_workers, pin_memory=device.type == "cuda")
         meter = _Meter()
+        if resumed_meter is not None and step_in_epoch > 0:
+            meter.sums.update(resumed_meter[0])
+            meter.count = resumed_meter[1]
+        resumed_meter = None
         epoch_start = time.perf_counter()
         total_steps = math.ceil(dataset.num_rows_for_rank() / tc.batch_size)
         join: contextlib.AbstractContextManager[Any] = contextlib.nullcontext()

@@ -1,6 +1,6 @@
 """Regenerate the shard-schema snapshots ``data_schemas/sample_v<version>_<dataset>.json``.
 
-One snapshot per ``pipelines/<dataset>.toml`` (the shapes, hence the Arrow types, depend on each
+One snapshot per dataset config ``pipelines/<dataset>.toml`` (the shapes, hence the Arrow types, depend on each
 dataset's dims). ``tests/cgtp_data/store/test_schema_snapshot.py`` fails when the code's schema
 and a snapshot differ: a schema change must bump ``SCHEMA_VERSION`` (or be deliberate) and then
 refresh the snapshots with::
@@ -17,6 +17,7 @@ import sys
 from pathlib import Path
 
 from cgtp_data.config import PIPELINES_DIR, load_preprocess_config
+from cgtp_data.scene import DatasetName
 from cgtp_data.store.schema import SCHEMA_VERSION, StoreDims, sample_schema, schema_to_json
 
 SNAPSHOT_DIR = Path(__file__).resolve().parent
@@ -29,8 +30,8 @@ def snapshot_path(dataset: str) -> Path:
 def snapshots() -> dict[Path, str]:
     """Expected snapshot text for every pipeline config."""
     out = {}
-    for config_path in sorted(PIPELINES_DIR.glob("*.toml")):
-        cfg = load_preprocess_config(config_path)
+    for dataset in sorted(d.value for d in DatasetName):
+        cfg = load_preprocess_config(PIPELINES_DIR / f"{dataset}.toml")
         f = cfg.features
         dims = StoreDims(f.t_obs, f.t_fut, f.num_others, f.num_lanes, f.goals_per_lane, f.goal_spacing_m)
         doc = {"dataset": cfg.dataset, "dims": json.loads(dims.to_json()), **schema_to_json(sample_schema(dims))}

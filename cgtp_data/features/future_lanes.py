@@ -30,6 +30,9 @@ NEIGHBOR_RADIUS_M: Final = 5.0
 HEADING_WEIGHT_M_PER_RAD: Final = 5.0
 """Ranking cost of heading disagreement, in metres of distance per radian."""
 
+JOINT_TOLERANCE_M: Final = 0.5
+"""A projection this close to a lane's end sits on the joint with its successor."""
+
 
 @dataclass(frozen=True)
 class LanePath:
@@ -53,18 +56,35 @@ def _angle_diff(a: float, b: float) -> float:
 def find_start_lanes(
     graph: LaneGraph, position_xy: NDArrayF64, heading_rad: float, cfg: FeatureConfig
 ) -> list[LaneCandidate]:
-    """Ranked start lanes for an agent at ``position_xy`` (world, m) heading ``heading_rad``."""
-    for radius in cfg.lane_search_radii_m:
-        near = graph.lanes_near(position_xy, max(radius, NEIGHBOR_RADIUS_M))
-        aligned = [c for c in near if _angle_diff(c.direction_rad, heading_rad) <= cfg.max_heading_diff_rad]
-        if any(c.distance_m <= radius for c in aligned):
-            cost = {
-                c.lane_id: c.distance_m + HEADING_WEIGHT_M_PER_RAD * _angle_diff(c.direction_rad, heading_rad)
-                for c in aligned
-            }
-            aligned.sort(key=lambda c: (cost[c.lane_id], c.lane_id))
-            return aligned
-    return []
+    """Ranked start lanes for an agent at ``position_xy`` (world, m) heading ``heading_rad``.
+
+    A lane whose projection lies at its very end (within ``JOINT_TOLERANCE_M``) is dropped when one
+    of its successors is a start lane too: both describe the same future from the same joint.
+    """
+    radii = cfg.lane_search_radii_m
+    near = graph.lanes_near(position_xy, max(max(radii), NEIGHBOR_RADIUS_M))
+    aligned = [c for c in near if _angle_diff(c.direction_rad, heading_rad) <= cfg.max_heading_diff_rad]
+    if not aligned:
+        return []
+    nearest = min(c.distance_m for c in aligned)
+    radius = next((r for r in radii if nearest <= r), None)
+    if radius is None:
+        return []
+    reach = max(radius, NEIGHBOR_RADIUS_M)
+    aligned = [c for c in aligned if c.distance_m <= reach]
+    ids = {c.lane_id for c in aligned}
+    aligned = [
+        c
+        for c in aligned
+        if graph.lane_length_m(c.lane_id) - c.arc_length_m > JOINT_TOLERANCE_M
+        or not any(s in ids for s in graph.successors(c.lane_id))
+    ]
+    cost = {
+        c.lane_id: c.distance_m + HEADING_WEIGHT_M_PER_RAD * _angle_diff(c.direction_rad, heading_rad)
+        for c in aligned
+    }
+    aligned.sort(key=lambda c: (cost[c.lane_id], c.lane_id))
+    return aligned
 
 
 def _dfs_paths(graph: LaneGraph, start: LaneCandidate, reach_m: float, budget: list[int]) -> list[tuple[int, ...]]:

@@ -83,18 +83,20 @@ def _lane_goals(
         return [], True
     cur = track.xy[cfg.t_obs - 1]
     chosen: list[LaneGoals] = []
+    counts: list[int] = []  # valid candidates form a prefix of each lane
     for path in future_lane_paths(graph, cur, heading, cfg, cfg.num_lanes):
         goals = sample_path_goals(graph, path.lane_ids, path.start_arc_m, cfg.goals_per_lane, cfg.goal_spacing_m)
+        n_valid = int(goals.valid.sum())
         duplicate = False
-        for other in chosen:
-            both = goals.valid & other.valid
-            if both.any():
-                d = goals.xy[both] - other.xy[both]
-                if float((d * d).sum(axis=1).max()) < _DUPLICATE_PATH_M**2:
-                    duplicate = True
-                    break
+        for other, n_other in zip(chosen, counts, strict=True):
+            n = min(n_valid, n_other)
+            d = goals.xy[:n] - other.xy[:n]
+            if n and float((d * d).sum(axis=1).max()) < _DUPLICATE_PATH_M**2:
+                duplicate = True
+                break
         if not duplicate:
             chosen.append(goals)
+            counts.append(n_valid)
             if len(chosen) == cfg.num_lanes:
                 break
     return chosen, not chosen

@@ -199,7 +199,8 @@ class LaneGraph:
         ]
         if not found:
             return np.zeros(0, dtype=np.int64)
-        return np.unique(np.concatenate(found))
+        # A segment spanning several cells appears more than once; callers tolerate repeats.
+        return found[0] if len(found) == 1 else np.concatenate(found)
 
     def lanes_near(self, xy: NDArrayF64, radius_m: float) -> list[LaneCandidate]:
         """Lanes whose centerline passes within ``radius_m`` of ``xy``.
@@ -227,8 +228,8 @@ class LaneGraph:
             return []
         segs, t, dist, ab, len2 = segs[keep], t[keep], dist[keep], ab[keep], len2[keep]
         lane_k = self._seg_lane[segs]
-        # Closest segment per lane: sort by (lane, distance) and take the first of each lane.
-        order = np.lexsort((dist, lane_k))
+        # Closest segment per lane: sort by (lane, distance, segment) and take the first of each lane.
+        order = np.lexsort((segs, dist, lane_k))
         first = np.ones(len(order), dtype=bool)
         first[1:] = lane_k[order][1:] != lane_k[order][:-1]
         best = order[first]
@@ -250,7 +251,7 @@ class LaneGraph:
         """Sorted ids of lanes with a centerline segment touching the index cells of a box."""
         center = (np.asarray(lo_xy) + np.asarray(hi_xy)) / 2.0
         half = float(np.max(np.asarray(hi_xy) - np.asarray(lo_xy))) / 2.0
-        segs = self._segments_near(center, half)
+        segs = np.unique(self._segments_near(center, half))
         return np.unique(self._index_lane_ids[self._seg_lane[segs]])
 
     def flags(self, lane_ids: NDArrayI64) -> tuple[NDArrayBool, NDArrayI64, NDArrayBool]:

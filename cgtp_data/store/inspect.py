@@ -16,7 +16,6 @@ from typing import Any, Final
 import numpy as np
 import pyarrow as pa
 
-from cgtp_data.store.manifest import MANIFEST_NAME
 from cgtp_data.store.reader import FeatureStore
 from cgtp_data.store.schema import AGENT_COLUMNS, FLAG_INTERSECTION, TOP_FIELDS, StoreDims
 
@@ -193,14 +192,19 @@ def _scalar(value: Any) -> Any:
     return value
 
 
+def _dtype_name(values: np.ndarray) -> str:
+    """numpy dtype as people read it: ``str`` for text and nullable values, else the numpy name."""
+    return "str" if values.dtype == object or values.dtype.kind in "US" else str(values.dtype)
+
+
 def _summarize_values(values: np.ndarray) -> str:
     """A one-line summary of one sample's field: min/max/mean for numbers, counts for bools, text for strings."""
     if values.dtype == object or values.dtype.kind in "US":
-        flat = [str(v) for v in np.ravel(values)]
-        if len(flat) == 1:
-            return repr(flat[0]) if values.ndim == 0 or flat[0] is not None else "None"
-        non_empty = [v for v in flat if v]
-        return f"{len(non_empty)} non-empty of {len(flat)}"
+        items = list(np.ravel(values))
+        if values.ndim == 0:
+            return "None" if items[0] is None else repr(str(items[0]))
+        non_empty = [v for v in items if v]
+        return f"{len(non_empty)} non-empty of {len(items)}"
     if values.dtype == np.bool_:
         if values.ndim == 0:
             return str(bool(values))
@@ -282,9 +286,11 @@ def summarize_sample(row: Mapping[str, np.ndarray], dims: StoreDims, index: int 
         index: the row's global index in the store, when known.
     """
     one = {k: (v[0] if isinstance(v, np.ndarray) and v.ndim >= 1 else v) for k, v in row.items()}
-    provenance = {name: _scalar(one[name]) for name in TOP_FIELDS if name in one and name != "sample_id"}
+    provenance: dict[str, Any] = {
+        name: _scalar(one[name]) for name in TOP_FIELDS if name in one and name != "sample_id"
+    }
     fields = tuple(
-        FieldSummary(name, tuple(np.shape(v)), str(np.asarray(v).dtype), _summarize_values(np.asarray(v)))
+        FieldSummary(name, tuple(np.shape(v)), _dtype_name(np.asarray(v)), _summarize_values(np.asarray(v)))
         for name, v in one.items()
     )
     agents = tuple(_agent_summary(one, role, dims) for role in AGENT_COLUMNS)
@@ -393,7 +399,6 @@ def errors_report(store: FeatureStore) -> ErrorsReport:
 
 
 __all__ = [
-    "MANIFEST_NAME",
     "AgentSummary",
     "ErrorGroup",
     "ErrorsReport",

@@ -159,23 +159,35 @@ class SchemaReference:
     fields: list[Any]
 
 
-def load_schema_reference(dims: StoreDims, version: int = SCHEMA_VERSION,
-                          schema_dir: Path | None = None) -> SchemaReference:
-    """The snapshot in ``schema_dir`` (default ``data_schemas/``) for ``version``, else the schema in code.
+def load_schema_reference(dims: StoreDims, version: int = SCHEMA_VERSION, schema_dir: Path | None = None,
+                          dataset: str | None = None) -> SchemaReference:
+    """The ``data_schemas/`` snapshot to compare shards with, else the schema in code.
 
-    Every ``*.json`` file of the folder is tried in sorted order; the first whose ``schema_version``
-    equals ``version`` is used. Without one, ``sample_schema(dims)`` from code is the reference.
+    Every ``*.json`` file of ``schema_dir`` (default ``data_schemas/``) with ``schema_version == version``
+    is a candidate; preferred is the one of ``dataset`` with the same dims, then any with the same dims,
+    then the first (sorted). Sizes are always compared with the manifest's dims separately, so a snapshot
+    of other dims still checks names, types and nullability. Without any, ``sample_schema(dims)`` is used.
     """
     folder = DEFAULT_SCHEMA_DIR if schema_dir is None else Path(schema_dir)
+    candidates: list[tuple[int, Path, list[Any]]] = []
     if folder.is_dir():
         for path in sorted(folder.glob("*.json")):
             try:
-                found = _snapshot_fields(json.loads(path.read_text()))
+                data = json.loads(path.read_text())
             except (OSError, ValueError) as exc:
                 logger.warning("%s: not a readable schema snapshot (%s)", path, exc)
                 continue
-            if found is not None and found[0] == version:
-                return SchemaReference(str(path), _strip_sizes(found[1]))
+            found = _snapshot_fields(data)
+            if found is None or found[0] != version:
+                continue
+            same_dims = isinstance(data, dict) and data.get("dims") == json.loads(dims.to_json())
+            same_dataset = dataset is not None and isinstance(data, dict) and data.get("dataset") == dataset
+            rank = 0 if (same_dims and same_dataset) else 1 if same_dims else 2
+            candidates.append((rank, path, found[1]))
+    if candidates:
+        rank, path, fields = min(candidates, key=lambda c: (c[0], str(c[1])))
+        how = "" if rank < 2 else " (other dims: names and types only)"
+        return SchemaReference(f"{path}{how}", _strip_sizes(fields))
     code = schema_to_json(sample_schema(dims))["fields"]
     return SchemaReference(f"sample_schema(dims) in code (no v{version} snapshot in {folder})", _strip_sizes(code))
 
@@ -320,7 +332,9 @@ def _check_rows(arrays: Mapping[str, np.ndarray], dims: StoreDims, shard: str, f
 
 
 # --------------------------------------------------------------------------- files
-def _check_entry_file(store: Path, entry: ShardEntry, checksums: bool, report: ValidationReport) -> pq.ParquetFile | None:
+def _check_entry_file(
+    store: Path, entry: ShardEntry, checksums: bool, report: ValidationReport
+) -> pq.ParquetFile | None:
     """Existence, size, checksum, footer, rows and row groups of one listed file; the open file or None."""
     path = store / entry.path
     if not path.is_file():
@@ -365,7 +379,7 @@ def _check_shard_schema(pf: pq.ParquetFile, entry: ShardEntry, manifest: Manifes
                    entry.path)
         return False
     decodable = True
-    diffs = _field_differences(schema_to_json(schema)["fields"], reference.fields)  # type: ignore[arg-type]
+    diffs = _field_differences(_strip_sizes(schema_to_json(schema)["fields"]), reference.fields)
     for diff in diffs:
         report.add("schema", f"{diff} (against {reference.source})", entry.path)
     if diffs:
@@ -460,7 +474,7 @@ def validate_store(path: Path | str, checksums: bool = True, content: bool = Tru
         report.add("manifest", f"schema version {manifest.schema_version} is not one this code reads"
                    f" {KNOWN_SCHEMA_VERSIONS}; reprocess the store or upgrade cgtp")
         return report
-    reference = load_schema_reference(manifest.dims, manifest.schema_version, schema_dir)
+    reference = load_schema_reference(manifest.dims, manifest.schema_version, schema_dir, manifest.dataset)
     report.schema_reference = reference.source
     paths = [s.path for s in manifest.shards] + [s.path for s in manifest.error_shards]
     for dup in sorted({p for p in paths if paths.count(p) > 1}):

@@ -11,9 +11,9 @@ a shard's name. Every closed file is reported as a :class:`~cgtp_data.store.mani
 :class:`ErrorTableWriter` writes the error table (``store/errors_table.py`` schema) the same way.
 
 Encoding (measured, see benchmarks/preprocess.md): float columns use ``BYTE_STREAM_SPLIT``
-without dictionary (better zstd ratio on coordinates), integer, string and uint8 columns keep
-dictionary encoding (lane-segment ids and flags repeat within a lane). pyarrow, DuckDB and polars
-all read these encodings.
+without dictionary (zstd then compresses coordinates far better: 16.4 vs 24.5 KB/sample with
+pyarrow's dictionary default); strings and int64 ids keep dictionary encoding (lane-segment ids
+repeat along a lane); the rest is plain. pyarrow, DuckDB and polars all read these encodings.
 """
 
 from __future__ import annotations
@@ -88,7 +88,8 @@ def _leaf_paths(schema: pa.Schema) -> Iterator[tuple[str, pa.DataType]]:
 def encoding_options(schema: pa.Schema) -> dict[str, object]:
     """``pq.ParquetWriter`` keyword arguments for a schema.
 
-    Float leaves: ``BYTE_STREAM_SPLIT``, no dictionary. Other non-boolean leaves: dictionary.
+    Float leaves: ``BYTE_STREAM_SPLIT``, no dictionary. Strings and int64 ids: dictionary. Booleans,
+    flags and small ints: plain (RLE/bit-packed), which zstd compresses as well and writes faster.
     Statistics only for top-level columns (nested arrays gain nothing from min/max).
     """
     floats = []
@@ -97,8 +98,8 @@ def encoding_options(schema: pa.Schema) -> dict[str, object]:
     for path, t in _leaf_paths(schema):
         if pa.types.is_floating(t):
             floats.append(path)
-        elif not pa.types.is_boolean(t):
-            dictionary.append(path)
+        elif pa.types.is_string(t) or pa.types.is_dictionary(t) or pa.types.is_int64(t):
+            dictionary.append(path)  # ids: track ids, lane-segment ids (repeat along a lane), provenance
         if "." not in path:
             stats.append(path)  # min/max of top-level columns (sample_id, scene_id...) for lookups
     return {"use_byte_stream_split": floats, "use_dictionary": dictionary, "write_statistics": stats}

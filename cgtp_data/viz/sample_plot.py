@@ -36,7 +36,7 @@ GOAL_COLOR: Final = "#2ca02c"
 OTHER_COLOR: Final = "#555555"
 LABEL: Final = {"agent_a": "A", "agent_b": "B"}
 MARGIN_M: Final = 6.0
-MIN_HALF_SPAN_M: Final = 15.0
+MIN_HALF_SPAN_M: Final = 20.0
 
 
 @dataclass(frozen=True)
@@ -146,7 +146,7 @@ def _draw_panel(ax: Axes, me: _Agent, other: _Agent, dims: StoreDims, prediction
         ax.plot(*to_me(lane).T, color=COLOR[other.role], lw=1.0, ls=(0, (4, 3)), alpha=0.35, zorder=1)
     for lane in _lanes(me, dims):
         ax.plot(*lane.T, color=LANE_COLOR, lw=5.0, alpha=0.25, solid_capstyle="round", zorder=1)
-        extent.append(lane)
+        extent.append(lane[:1])  # lanes run 100 m ahead: frame the agents, let the lanes leave the panel
     goals = me.goal_xy[me.goal_valid]
     if len(goals):
         ax.scatter(goals[:, 0], goals[:, 1], s=2.5, color=GOAL_COLOR, alpha=0.6, linewidths=0, zorder=2)
@@ -157,7 +157,7 @@ def _draw_panel(ax: Axes, me: _Agent, other: _Agent, dims: StoreDims, prediction
             continue
         for run in _polyline_points(me.vectors[m], me.vectors_valid[m]):
             ax.plot(*run.T, color=OTHER_COLOR, lw=1.2, alpha=0.7, zorder=3)
-            ax.scatter(*run[-1], s=14, color=OTHER_COLOR, zorder=3)
+            ax.scatter(run[-1, 0], run[-1, 1], s=14, color=OTHER_COLOR, zorder=3)
 
     # Predictions under the true trajectories.
     if predictions is not None:
@@ -177,7 +177,7 @@ def _draw_panel(ax: Axes, me: _Agent, other: _Agent, dims: StoreDims, prediction
             now = to_me(np.zeros((1, 2))) if not is_me else np.zeros((1, 2))
             path = np.vstack([now, fut])
             ax.plot(*path.T, color=c, lw=2.0, ls="--", zorder=6)
-            ax.scatter(*fut[-1], marker="X", s=70, color=c, edgecolors="white", linewidths=0.8, zorder=8)
+            ax.scatter(fut[-1, 0], fut[-1, 1], marker="X", s=70, color=c, edgecolors="white", linewidths=0.8, zorder=8)
             extent.append(fut)
         heading = np.array([0.0, 1.0]) if is_me else to_me(np.array([[0.0, 1.0]]))[0] - to_me(np.zeros((1, 2)))[0]
         center = np.zeros(2) if is_me else to_me(np.zeros((1, 2)))[0]
@@ -187,7 +187,7 @@ def _draw_panel(ax: Axes, me: _Agent, other: _Agent, dims: StoreDims, prediction
         if 0 <= agent.target < len(agent.goal_xy):
             g = agent.goal_xy[agent.target : agent.target + 1]
             g = g if is_me else to_me(g)
-            ax.scatter(*g[0], marker="*", s=190, color=GOAL_COLOR, edgecolors=c, linewidths=1.3, zorder=9)
+            ax.scatter(g[0, 0], g[0, 1], marker="*", s=190, color=GOAL_COLOR, edgecolors=c, linewidths=1.3, zorder=9)
 
     pts = np.vstack(extent) if extent else np.zeros((1, 2))
     lo, hi = pts.min(axis=0), pts.max(axis=0)
@@ -199,8 +199,10 @@ def _draw_panel(ax: Axes, me: _Agent, other: _Agent, dims: StoreDims, prediction
     ax.grid(True, color="#dddddd", lw=0.6, zorder=0)
     ax.set_xlabel(f"x (m), {LABEL[me.role]}'s frame")
     ax.set_ylabel(f"y (m), {LABEL[me.role]}'s heading")
-    lanes = "virtual-lane fallback" if me.fallback else f"{len(_lanes(me, dims))} lane(s)"
-    ax.set_title(f"{LABEL[me.role]}'s frame (track {me.track_id}): {lanes}, {len(goals)} candidates", fontsize=10)
+    lanes = "virtual-lane fallback" if me.fallback else f"{len(_lanes(me, dims))} of {dims.num_lanes} lanes"
+    target = f"true goal #{me.target}" if me.target >= 0 else "no labels"
+    ax.set_title(f"{LABEL[me.role]}'s frame: {lanes}, {len(goals)} candidates, {target}\ntrack {me.track_id}",
+                 fontsize=10)
 
 
 def _draw_predictions(ax: Axes, me: _Agent, other: _Agent, pred: PredictedPairs, extent: list[np.ndarray]) -> None:
@@ -222,7 +224,7 @@ def _draw_predictions(ax: Axes, me: _Agent, other: _Agent, pred: PredictedPairs,
             path = np.vstack([start, xy])
             lw = 2.0 if rank == len(order) - 1 else 1.2
             ax.plot(*path.T, color=PRED_COLOR[role], lw=lw, alpha=alpha, zorder=4)
-            ax.scatter(*xy[-1], s=18, color=PRED_COLOR[role], alpha=alpha, zorder=4)
+            ax.scatter(xy[-1, 0], xy[-1, 1], s=18, color=PRED_COLOR[role], alpha=alpha, zorder=4)
             extent.append(xy)
 
 

@@ -19,21 +19,24 @@ TARGET_BINS: Final = 60
 """Fine histograms are merged into about this many bars for display."""
 
 
-def _display_bins(h: Histogram) -> tuple[np.ndarray, np.ndarray]:
-    """(edges, counts) to draw: the occupied range of ``h``, fine bins merged to about TARGET_BINS."""
-    counts = h.counts
-    nz = np.flatnonzero(counts)
-    if not nz.size:
-        return np.array([h.lo, h.lo + h.width]), np.zeros(1, dtype=np.int64)
-    first, last = int(nz[0]), int(nz[-1]) + 1
-    if h.integer:
-        return h.lo + h.width * np.arange(first, last + 1), counts[first:last]
-    step = max(1, int(np.ceil((last - first) / TARGET_BINS)))
+def _display_bins(hists: list[Histogram]) -> tuple[np.ndarray, list[np.ndarray]]:
+    """Common (edges, counts per histogram) to draw: the occupied range, fine bins merged to about TARGET_BINS.
+
+    The histograms share ``lo``, ``width`` and bin count (the same metric for A and B).
+    """
+    h0 = hists[0]
+    occupied = np.flatnonzero(np.sum([h.counts for h in hists], axis=0))
+    if not occupied.size:
+        return np.array([h0.lo, h0.lo + h0.width]), [np.zeros(1, dtype=np.int64) for _ in hists]
+    first, last = int(occupied[0]), int(occupied[-1]) + 1
+    step = 1 if h0.integer else max(1, int(np.ceil((last - first) / TARGET_BINS)))
     first -= first % step
-    seg = counts[first:last]
-    seg = np.pad(seg, (0, (-len(seg)) % step))
-    merged = seg.reshape(-1, step).sum(axis=1)
-    return h.lo + h.width * (first + step * np.arange(len(merged) + 1)), merged
+    out = []
+    for h in hists:
+        seg = h.counts[first:last]
+        seg = np.pad(seg, (0, (-len(seg)) % step))
+        out.append(seg.reshape(-1, step).sum(axis=1))
+    return h0.lo + h0.width * (first + step * np.arange(len(out[0]) + 1)), out
 
 
 def plot_store_stats(stats: StoreStats, out_dir: Path | str, prefix: str = "stats_") -> list[Path]:
@@ -46,11 +49,11 @@ def plot_store_stats(stats: StoreStats, out_dir: Path | str, prefix: str = "stat
     for name in names:
         fig, ax = plt.subplots(figsize=(7.5, 4.2))
         try:
-            h0 = stats.agents[roles[0]].histograms[name]
-            for role in roles:
+            hists = [stats.agents[role].histograms[name] for role in roles]
+            h0 = hists[0]
+            edges, all_counts = _display_bins(hists)
+            for role, h, counts in zip(roles, hists, all_counts, strict=True):
                 s = stats.agents[role]
-                h = s.histograms[name]
-                edges, counts = _display_bins(h)
                 p50, p95 = h.percentile(50), h.percentile(95)
                 label = f"{LABEL.get(role, role)} (n={h.n}"
                 if p50 is not None and p95 is not None:

@@ -1,10 +1,90 @@
-"""`cgtp-eval` entry point."""
+"""``cgtp-eval``: predictions and metrics of a trained checkpoint (or a baseline) on a store.
+
+All logic lives in :func:`cgtp_model.infer.evaluate`; this module parses argv and prints a summary.
+"""
 
 from __future__ import annotations
 
+import argparse
+import json
 import sys
+from pathlib import Path
+
+import torch
+
+from cgtp_data.errors import CgtpError
+from cgtp_model.cli._common import EXIT_OK, EXIT_USAGE, setup_logging
+from cgtp_model.config import InferConfig
+
+EVAL_MODELS = ("checkpoint", "constant-velocity")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="cgtp-eval",
+        description="Predict every sample of a store and compute the joint metrics (minADE, minFDE, MR@2m, OR, CR), "
+                    "per-agent marginal metrics and the official single-agent Argoverse forms at K=6. Writes "
+                    "predictions.parquet and metrics.json into --out.",
+        allow_abbrev=False, formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p.add_argument("--checkpoint", type=Path, default=None, help="checkpoint of cgtp-train (required unless "
+                                                                  "--model constant-velocity)")
+    p.add_argument("--shards", type=Path, required=True, help="store to evaluate")
+    p.add_argument("--model", choices=EVAL_MODELS, default="checkpoint",
+                   help="'checkpoint' evaluates --checkpoint (CGTP or TNT); 'constant-velocity' the baseline")
+    p.add_argument("--k", type=int, choices=(25, 6), default=25, help="pairs per sample: all 25, or 6 after NMS")
+    p.add_argument("--nms-threshold", type=float, default=None,
+                   help="NMS distance on pair endpoints, metres (default: the checkpoint's config, 2.0)")
+    p.add_argument("--batch-size", type=int, default=64, help="samples per inference batch")
+    p.add_argument("--device", default="cpu", help="cpu, cuda or cuda:N")
+    p.add_argument("--out", type=Path, default=None, help="output directory (default: next to the checkpoint, "
+                                                           "eval-<store name>)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("-v", "--verbose", action="store_true", help="debug logging")
+    return p
 
 
 def main(argv: list[str] | None = None) -> int:
-    sys.stderr.write("cgtp-eval: not yet implemented\n")
-    return 2
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    setup_logging(args.verbose)
+    if args.model == "checkpoint" and args.checkpoint is None:
+        parser.error("--checkpoint is required unless --model constant-velocity")
+    from cgtp_model.baselines.constant_velocity import ConstantVelocity
+    from cgtp_model.data import open_store
+    from cgtp_model.infer import evaluate
+    from cgtp_model.train import load_checkpoint, model_from_checkpoint
+
+    try:
+        device = torch.device(args.device)
+        extra: dict[str, object] = {}
+        nms = 2.0
+        if args.model == "constant-velocity":
+            predictor: object = ConstantVelocity(open_store(args.shards).dims.t_fut)
+            extra["model"] = "constant-velocity"
+            out = args.out or Path("runs") / "constant-velocity" / f"eval-{args.shards.name}"
+        else:
+            state = load_checkpoint(args.checkpoint, device)
+            predictor = model_from_checkpoint(state, device)
+            nms = float(state["config"]["infer"]["nms_threshold_m"])
+            extra.update(model=state["model_name"], checkpoint=str(args.checkpoint), epoch=state["epoch"],
+                         train_store=state["store"])
+            out = args.out or args.checkpoint.parent.parent / f"eval-{args.shards.name}"
+        config = InferConfig(num_pairs=args.k, batch_size=args.batch_size,
+                             nms_threshold_m=args.nms_threshold if args.nms_threshold is not None else nms)
+        summary = evaluate(predictor, args.shards, config, device, out, extra, progress=not args.no_progress)  # type: ignore[arg-type]
+    except (CgtpError, OSError, RuntimeError) as exc:
+        sys.stderr.write(f"cgtp-eval: error: {exc}\n")
+        return EXIT_USAGE
+    m = summary.metrics
+    print(f"cgtp-eval: {extra.get('model')} on {args.shards}, {m['num_samples']} samples "
+          f"({summary.samples_per_s:.1f} samples/s), K = {m.get('num_pairs')}")
+    for key in ("joint", "OR", "CR"):
+        if key in m:
+            print(f"  {key}: {json.dumps(m[key])}")
+    print(f"  predictions: {summary.predictions_path}")
+    print(f"  metrics: {summary.metrics_path}")
+    return EXIT_OK
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -199,12 +199,11 @@ def parse_sequence_csv(data: bytes, path: Path) -> Av1Sequence:
             f" {float(grid[step])!r} (lines {lines}); a track has at most one row per timestamp"
         )
 
-    xy = np.zeros((num_tracks * num_steps, 2), dtype=np.float64)
-    xy[flat, 0] = x
-    xy[flat, 1] = y
-    valid = counts.astype(bool)
-    xy = xy.reshape(num_tracks, num_steps, 2)
-    valid = valid.reshape(num_tracks, num_steps)
+    flat_xy = np.zeros((num_tracks * num_steps, 2), dtype=np.float64)
+    flat_xy[flat, 0] = x
+    flat_xy[flat, 1] = y
+    xy = flat_xy.reshape(num_tracks, num_steps, 2)
+    valid = counts.astype(bool).reshape(num_tracks, num_steps)
     for array in (grid, xy, valid):
         array.flags.writeable = False
 
@@ -235,8 +234,7 @@ def _check_header(data: bytes, path: Path) -> None:
             close = difflib.get_close_matches(col, names, n=1, cutoff=0.6)
             hints.append(f"{col} (found {close[0]!r}: misspelled?)" if close else col)
         raise RawDataError(
-            f"{path}: missing column(s) {', '.join(hints)}; header is {header!r},"
-            f" expected {','.join(REQUIRED_COLUMNS)}"
+            f"{path}: missing column(s) {', '.join(hints)}; header is {header!r}, expected {','.join(REQUIRED_COLUMNS)}"
         )
     duplicated = sorted({n for n in names if names.count(n) > 1 and n in REQUIRED_COLUMNS})
     if duplicated:
@@ -267,9 +265,7 @@ def _finite_column(table: pa.Table, name: str, data: bytes, path: Path) -> NDArr
     finite = np.isfinite(values)
     if not finite.all():
         row = int(np.argmin(finite))
-        raise RawDataError(
-            f"{path}: line {row + 2}: {name} is {_raw_field(data, row, name)!r}, not a finite number"
-        )
+        raise RawDataError(f"{path}: line {row + 2}: {name} is {_raw_field(data, row, name)!r}, not a finite number")
     return values
 
 

@@ -13,6 +13,7 @@ from cgtp_model.metrics import (
     TrajectoryType,
     WaymoGroundTruth,
     average_precision,
+    classify_ground_truth,
     classify_trajectory_type,
     joint_trajectory_type,
     speed_scale,
@@ -274,3 +275,20 @@ def test_map_refuses_a_missing_version() -> None:
     gt = _gt((12.0, 12.0))
     with pytest.raises(ValueError, match="BucketVersion"):
         waymo_mean_average_precision(_perfect_pred(gt), np.ones((1, 6)), gt, "waymo-2024-03")  # type: ignore[arg-type]
+
+
+@pytest.mark.unit
+def test_classify_ground_truth_from_store_like_positions() -> None:
+    # Agent frames: heading +y at the current step. A: straight history, then a quarter-circle left turn
+    # of radius 20 m. B: stands still. Headings and speeds are estimated from positions.
+    xy = np.zeros((1, 2, T_TRACK, 2))
+    xy[0, 0, : CURRENT + 1, 1] = (np.arange(CURRENT + 1) - CURRENT) * 1.0
+    theta = np.linspace(0.0, math.pi / 2, T_TRACK - CURRENT)[1:]
+    xy[0, 0, CURRENT + 1 :, 0] = -20.0 * (1.0 - np.cos(theta))
+    xy[0, 0, CURRENT + 1 :, 1] = 20.0 * np.sin(theta)
+    gt = WaymoGroundTruth.build(
+        xy, np.ones((1, 2, T_TRACK), bool), CURRENT, current_heading_rad=np.full((1, 2), math.pi / 2)
+    )
+    for version in BucketVersion:
+        types = classify_ground_truth(gt, version)
+        np.testing.assert_array_equal(types[0], [TrajectoryType.LEFT_TURN, TrajectoryType.STATIONARY])

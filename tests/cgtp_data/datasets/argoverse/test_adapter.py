@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from pathlib import Path
 
 import numpy as np
@@ -13,7 +13,8 @@ from cgtp_data.datasets.argoverse import adapter as adapter_module
 from cgtp_data.datasets.argoverse.adapter import ArgoverseAdapter
 from cgtp_data.datasets.base import AdapterOptions, adapter_class
 from cgtp_data.errors import ConfigError, MapFormatError, MissingMapError, RawDataError, SceneError
-from cgtp_data.scene import DatasetName, ObjectType
+from cgtp_data.maps.lane_graph import LaneGraph
+from cgtp_data.scene import DatasetName, ObjectType, Scene
 from tests.cgtp_data.datasets.argoverse.av1_files import sequence_rows, write_csv, write_fork_map
 
 Rows = list[list[str]]
@@ -25,7 +26,7 @@ def _options(raw_dir: Path, **kw: object) -> AdapterOptions:
     return AdapterOptions(**base)  # type: ignore[arg-type]
 
 
-def _load(raw_dir: Path, name: str, rows: Rows, **kw: object):  # type: ignore[no-untyped-def]
+def _load(raw_dir: Path, name: str, rows: Rows, **kw: object) -> Scene:
     write_csv(raw_dir / "train" / "data" / name, rows)
     adapter = ArgoverseAdapter(_options(raw_dir, **kw))
     (source,) = [s for s in adapter.list_sources() if s.path.name == name]
@@ -95,24 +96,51 @@ SCENE_ERRORS: list[tuple[str, int, str, dict[str, object], Callable[[Rows], Rows
     ("missing-future-train", 49, "train", {}, None, SceneError, "the future is missing"),
     ("missing-future-val", 20, "val", {}, None, SceneError, "the future is missing"),
     ("too-few-observed-test", 10, "test", {}, None, SceneError, "fewer than the 20 observed"),
-    ("agent-absent-at-current-step", 50, "train", {}, _drop("agent", [19]), SceneError,
-     "A (AGENT track agent) is not observed at the current step 19"),
+    (
+        "agent-absent-at-current-step",
+        50,
+        "train",
+        {},
+        _drop("agent", [19]),
+        SceneError,
+        "A (AGENT track agent) is not observed at the current step 19",
+    ),
     ("av-absent-at-current-step", 50, "train", {}, _drop("av", [19]), SceneError, "B (AV track av) is not observed"),
-    ("av-single-point", 50, "train", {}, _drop("av", list(range(19))), SceneError,
-     "has 1 observed point(s), fewer than the 2 needed"),
-    ("agent-below-min-history", 50, "train", {"min_history_points": 5}, _drop("agent", list(range(16))), SceneError,
-     "has 4 observed point(s), fewer than the 5 needed"),
+    (
+        "av-single-point",
+        50,
+        "train",
+        {},
+        _drop("av", list(range(19))),
+        SceneError,
+        "has 1 observed point(s), fewer than the 2 needed",
+    ),
+    (
+        "agent-below-min-history",
+        50,
+        "train",
+        {"min_history_points": 5},
+        _drop("agent", list(range(16))),
+        SceneError,
+        "has 4 observed point(s), fewer than the 5 needed",
+    ),
 ]
 
 
 @pytest.mark.unit
 @pytest.mark.parametrize(
-    ("num_steps", "split", "extra", "edit", "error", "words"), [c[1:] for c in SCENE_ERRORS],
+    ("num_steps", "split", "extra", "edit", "error", "words"),
+    [c[1:] for c in SCENE_ERRORS],
     ids=[c[0] for c in SCENE_ERRORS],
 )
 def test_scene_errors(
-    tmp_path: Path, num_steps: int, split: str, extra: dict[str, object], edit: Callable[[Rows], Rows] | None,
-    error: type[Exception], words: str,
+    tmp_path: Path,
+    num_steps: int,
+    split: str,
+    extra: dict[str, object],
+    edit: Callable[[Rows], Rows] | None,
+    error: type[Exception],
+    words: str,
 ) -> None:
     rows = sequence_rows(num_steps=num_steps)
     with pytest.raises(error) as info:
@@ -132,14 +160,20 @@ def test_city_map_is_parsed_once_and_shared(tmp_path: Path, monkeypatch: pytest.
     write_fork_map(map_dir, "PIT", "10314")
     calls: list[Path] = []
     real = adapter_module.parse_vector_map
-    monkeypatch.setattr(adapter_module, "parse_vector_map", lambda p: calls.append(p) or real(p))
+
+    def counting(path: Path) -> LaneGraph:
+        calls.append(path)
+        return real(path)
+
+    monkeypatch.setattr(adapter_module, "parse_vector_map", counting)
     for name in ["1.csv", "2.csv"]:
         write_csv(tmp_path / "train" / "data" / name, sequence_rows())
     adapter = ArgoverseAdapter(_options(tmp_path, map_dir=map_dir, use_map=True))
     scenes = [adapter.load_scene(s) for s in adapter.list_sources()]
     assert len(calls) == 1
-    assert scenes[0].lane_graph is scenes[1].lane_graph is not None
-    assert scenes[0].lane_graph.successors(100) == (101, 102)
+    graph = scenes[0].lane_graph
+    assert graph is not None and scenes[1].lane_graph is graph
+    assert graph.successors(100) == (101, 102)
 
 
 @pytest.mark.unit
@@ -150,7 +184,12 @@ def test_missing_city_map_error_is_clear_and_cached(tmp_path: Path, monkeypatch:
         write_csv(tmp_path / "train" / "data" / name, rows)
     calls: list[str] = []
     real = adapter_module.find_city_map
-    monkeypatch.setattr(adapter_module, "find_city_map", lambda d, c, k: calls.append(c) or real(d, c, k))
+
+    def counting(map_dir: Path, city: str, known: Mapping[str, str]) -> Path:
+        calls.append(city)
+        return real(map_dir, city, known)
+
+    monkeypatch.setattr(adapter_module, "find_city_map", counting)
     adapter = ArgoverseAdapter(_options(tmp_path, map_dir=tmp_path / "maps", use_map=True))
     for source in adapter.list_sources():
         with pytest.raises(MissingMapError) as info:

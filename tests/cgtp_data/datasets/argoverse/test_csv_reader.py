@@ -81,8 +81,13 @@ def _short_row(rows: Rows) -> Rows:
 
 BAD_CSVS: list[tuple[str, Callable[[Rows], Rows] | None, str, type[Exception], str]] = [
     # (id, edit of the rows, header, error, words of the message)
-    ("missing-column", lambda rows: [r[:4] + r[5:] for r in rows], "TIMESTAMP,TRACK_ID,OBJECT_TYPE,X,CITY_NAME",
-     RawDataError, "missing column(s) Y"),
+    (
+        "missing-column",
+        lambda rows: [r[:4] + r[5:] for r in rows],
+        "TIMESTAMP,TRACK_ID,OBJECT_TYPE,X,CITY_NAME",
+        RawDataError,
+        "missing column(s) Y",
+    ),
     ("misspelled-column", None, "TIMESTAMP,TRACKID,OBJECT_TYPE,X,Y,CITY_NAME", RawDataError, "misspelled"),
     ("lowercase-column", None, "timestamp,TRACK_ID,OBJECT_TYPE,X,Y,CITY_NAME", RawDataError, "TIMESTAMP"),
     ("duplicated-column", lambda rows: [r + [r[3]] for r in rows], HEADER + ",X", RawDataError, "more than once"),

@@ -75,7 +75,9 @@ EXTERNAL_PARAMETER_ENTITY = """<?xml version="1.0"?>
 <!DOCTYPE map [<!ENTITY % remote SYSTEM "http://example.invalid/evil.dtd"> %remote;]>
 <ArgoverseVectorMap/>
 """
-QUADRATIC_BLOWUP = '<?xml version="1.0"?>\n<!DOCTYPE m [<!ENTITY a "' + "x" * 50_000 + '">]>\n<m>' + "&a;" * 1000 + "</m>"
+QUADRATIC_BLOWUP = (
+    '<?xml version="1.0"?>\n<!DOCTYPE m [<!ENTITY a "' + "x" * 50_000 + '">]>\n<m>' + "&a;" * 1000 + "</m>"
+)
 _GOOD = vector_map_xml(FORK_LANES, FORK_NODES)
 
 BAD_MAPS = [
@@ -135,8 +137,11 @@ def test_find_city_map_globs_by_city(tmp_path: Path) -> None:
 @pytest.mark.unit
 @pytest.mark.parametrize(
     ("city", "expected"),
-    [("PIT", "pruned_argoverse_PIT_10314_vector_map.xml"), ("MIA", "pruned_argoverse_MIA_10316_vector_map.xml"),
-     ("XYZ", "pruned_argoverse_XYZ_<ID>_vector_map.xml")],
+    [
+        ("PIT", "pruned_argoverse_PIT_10314_vector_map.xml"),
+        ("MIA", "pruned_argoverse_MIA_10316_vector_map.xml"),
+        ("XYZ", "pruned_argoverse_XYZ_<ID>_vector_map.xml"),
+    ],
     ids=["PIT", "MIA", "unknown-city"],
 )
 def test_missing_city_map_names_the_expected_file_and_no_map(tmp_path: Path, city: str, expected: str) -> None:

@@ -1,0 +1,575 @@
+"""Microscopic traffic simulation of one scene, vectorised in numpy across vehicles.
+
+Models (all SI units: metres, seconds):
+
+- **Longitudinal: IDM** (Treiber, Hennecke, Helbing 2000). ``a = a_max [1 - (v / v0)^4 - (s* / s)^2]``
+  with ``s* = s0 + max(0, v T + v dv / (2 sqrt(a_max b)))``. The most constraining of all leaders
+  is used: vehicles ahead on the same lanes of the route, vehicles on a diverging or zipper-merging
+  lane projected into the route, and virtual stopped obstacles at conflict zones. ``v0`` is capped
+  by the route's curve-speed envelope, so vehicles slow down before turns.
+- **Right of way** at crossing / merging conflict zones: the lower-ranked vehicle (minor road, left
+  turn) accepts the gap when the other arrives later than its critical gap (and later than its
+  own clearing time plus a margin), and then commits; else it stops before the zone. A priority
+  vehicle brakes for a committed yielder still in the zone.
+- **Lateral: MOBIL** (Kesting, Treiber, Helbing 2007), evaluated every 0.5 s for vehicles on
+  multi-lane roads: change if ``a~_c - a_c + p (a~_n - a_n + a~_o - a_o) > a_th + bias`` and the new
+  follower need not brake harder than ``b_safe``. Mandatory changes (a cut-in, leaving an
+  acceleration lane) drop the incentive test. A change moves the vehicle to the neighbour lane's
+  route with a lateral offset that decays along a quintic over ``T_lc`` seconds; while it still
+  overlaps the old lane it is seen by, and sees, the vehicles of both lanes.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Final
+
+import numpy as np
+
+from cgtp_data.maps.lane_graph import TurnDirection
+from cgtp_data.synth.road_network import LaneKind, SynthMap
+from cgtp_data.synth.routes import ROUTE_DS_M, Route, build_route, extend_lanes, pair_relation
+from cgtp_data.types import NDArrayBool, NDArrayF64, NDArrayI64
+
+DT_S: Final = 0.1
+MAX_DECEL_MPS2: Final = 8.0
+LC_OCCUPY_M: Final = 1.2
+"""While its offset from the new lane is above this, a lane-changing vehicle also occupies the old lane."""
+MOBIL_EVERY: Final = 5
+MOBIL_THRESHOLD_MPS2: Final = 0.3
+KEEP_RIGHT_BIAS_MPS2: Final = 0.15
+LOOKAHEAD_M: Final = 150.0
+_MAX_ROUTE_POINTS: Final = 800
+_MAX_LOCAL_LANES: Final = 600
+
+
+@dataclass
+class VehicleSpec:
+    """Initial state and behaviour of one simulated vehicle.
+
+    Attributes:
+        lanes: initial route lane sequence; ``s0`` is the arc length along it (m).
+        v0: initial speed (m/s). v_des: desired speed (m/s).
+        length, width: box (m).
+        headway_s, a_max, b_comf, s_min: IDM time headway (s), max acceleration, comfortable
+            deceleration (m/s^2), standstill gap (m).
+        crit_gap_s: critical gap for crossing a priority stream (s).
+        politeness: MOBIL p. b_safe: MOBIL safety limit (m/s^2). lc_duration_s: lane-change time.
+        turns: turn plan for the coming intersections (used when a route is rebuilt).
+        discretionary_lc: may change lanes for advantage.
+        mandatory_side: +1 / -1: must change to the left / right neighbour after ``mandatory_after_s``.
+        lc_ahead_of / lc_behind_of: a mandatory change only ends ahead of / behind this vehicle.
+        yield_to: vehicle to let pass at a highway merge (zipper order forced), or -1.
+    """
+
+    lanes: list[int]
+    s0: float
+    v0: float
+    v_des: float
+    length: float = 4.6
+    width: float = 1.9
+    headway_s: float = 1.4
+    a_max: float = 1.5
+    b_comf: float = 2.0
+    s_min: float = 2.0
+    crit_gap_s: float = 4.5
+    politeness: float = 0.3
+    b_safe: float = 3.0
+    lc_duration_s: float = 3.5
+    turns: list[TurnDirection] = field(default_factory=list)
+    discretionary_lc: bool = True
+    mandatory_side: int = 0
+    mandatory_after_s: float = 0.0
+    lc_ahead_of: int = -1
+    lc_behind_of: int = -1
+    yield_to: int = -1
+    take_exits: bool = False
+
+
+@dataclass(frozen=True)
+class SimResult:
+    """Ground truth of a scene.
+
+    Attributes:
+        xy: (N, T, 2) float64, world metres. heading: (N, T) radians. speed: (N, T) m/s.
+        lane: (N, T) int64, lane id of the route the vehicle follows at each step.
+        s: (N, T) float64, arc length along the vehicle's route at each step (m); a lane change
+            starts a new route, so compare ``s`` only between steps without one.
+        lc_start_step: (N,) int64, step of the vehicle's first lane change, -1 if none.
+        lc_from / lc_to: (N,) int64 lane ids of that change (-1 if none).
+        accel: (N, T) float64, applied acceleration (m/s^2).
+    """
+
+    xy: NDArrayF64
+    heading: NDArrayF64
+    speed: NDArrayF64
+    lane: NDArrayI64
+    s: NDArrayF64
+    lc_start_step: NDArrayI64
+    lc_from: NDArrayI64
+    lc_to: NDArrayI64
+    accel: NDArrayF64
+
+
+def _idm_scalar(v: float, v_lead: float, gap: float, spec: VehicleSpec, v0: float) -> float:
+    free = (v / max(v0, 0.1)) ** 4
+    if gap == math.inf:
+        return spec.a_max * (1.0 - free)
+    s_star = spec.s_min + max(0.0, v * spec.headway_s + v * (v - v_lead) / (2.0 * math.sqrt(spec.a_max * spec.b_comf)))
+    return max(-MAX_DECEL_MPS2, spec.a_max * (1.0 - free - (s_star / max(gap, 0.2)) ** 2))
+
+
+def _quintic(tau: NDArrayF64) -> NDArrayF64:
+    t = np.clip(tau, 0.0, 1.0)
+    return t * t * t * (10.0 - 15.0 * t + 6.0 * t * t)
+
+
+class Simulation:
+    """One scene's traffic. Build with the vehicle specs, then ``run(num_steps)``."""
+
+    def __init__(self, smap: SynthMap, specs: list[VehicleSpec], rng: np.random.Generator) -> None:
+        self.smap = smap
+        self.specs = specs
+        self.rng = rng
+        n = len(specs)
+        self.n = n
+        rmax = n + 12
+        self.routes: list[Route] = []
+        self.route_sets: list[frozenset[int]] = []
+        self.route_partners: list[frozenset[int]] = []
+        self.local: dict[int, int] = {}
+        self.RXY = np.zeros((rmax, _MAX_ROUTE_POINTS, 2))
+        self.RH = np.zeros((rmax, _MAX_ROUTE_POINTS))
+        self.RENV = np.zeros((rmax, _MAX_ROUTE_POINTS))
+        self.RLEN = np.zeros(rmax)
+        self.lmax = 24
+        self.RST = np.full((rmax, self.lmax), np.inf)
+        self.RLL = np.zeros((rmax, self.lmax), dtype=np.int64)
+        self.RLID = np.zeros((rmax, self.lmax), dtype=np.int64)
+        self.RS = np.full((rmax, _MAX_LOCAL_LANES), np.nan)
+        self.FLO = np.full((rmax, rmax), np.nan)
+        self.FHI = np.full((rmax, rmax), np.nan)
+        self.FOFF = np.full((rmax, rmax), np.nan)
+        self.CA0 = np.full((rmax, rmax), np.nan)
+        self.CA1 = np.full((rmax, rmax), np.nan)
+        self.CB0 = np.full((rmax, rmax), np.nan)
+        self.CB1 = np.full((rmax, rmax), np.nan)
+        self.CY = np.zeros((rmax, rmax), dtype=bool)
+        self.any_conflict = False
+        self.rp = np.array([self._add_route(build_route(smap, sp.lanes)) for sp in specs], dtype=np.int64)
+        self.r2 = np.full(n, -1, dtype=np.int64)
+        self.s = np.array([sp.s0 for sp in specs])
+        self.s2 = np.zeros(n)
+        self.v = np.array([sp.v0 for sp in specs])
+        self.d = np.zeros(n)
+        self.lc_t0 = np.zeros(n)
+        self.lc_T = np.ones(n)
+        self.lc_d0 = np.zeros(n)
+        self.lc_count = np.zeros(n, dtype=np.int64)
+        self.lc_last_t = np.full(n, -1e9)
+        self.mandatory = np.array([sp.mandatory_side for sp in specs], dtype=np.int64)
+        self.length = np.array([sp.length for sp in specs])
+        self.width = np.array([sp.width for sp in specs])
+        self.v_des = np.array([sp.v_des for sp in specs])
+        self.T = np.array([sp.headway_s for sp in specs])
+        self.a_max = np.array([sp.a_max for sp in specs])
+        self.b = np.array([sp.b_comf for sp in specs])
+        self.s0 = np.array([sp.s_min for sp in specs])
+        self.tc = np.array([sp.crit_gap_s for sp in specs])
+        self.sqrt_ab2 = 2.0 * np.sqrt(self.a_max * self.b)
+        self.yield_to = np.array([sp.yield_to for sp in specs], dtype=np.int64)
+        self.committed = np.zeros((n, n), dtype=bool)
+        self.cleared = np.zeros((n, n), dtype=bool)
+        self.acc = np.zeros(n)
+        self.t_s = 0.0
+
+    # ------------------------------------------------------------------ routes
+    def _add_route(self, route: Route) -> int:
+        r = len(self.routes)
+        if r >= self.RXY.shape[0]:
+            self._grow()
+        m = min(route.xy.shape[0], _MAX_ROUTE_POINTS)
+        self.RXY[r, :m] = route.xy[:m]
+        self.RXY[r, m:] = route.xy[m - 1]
+        self.RH[r, :m] = route.heading[:m]
+        self.RH[r, m:] = route.heading[m - 1]
+        self.RENV[r, :m] = route.v_env[:m]
+        self.RENV[r, m:] = 0.0  # the end of a route is a dead end: stop there
+        self.RLEN[r] = min(route.length_m, (_MAX_ROUTE_POINTS - 1) * ROUTE_DS_M)
+        nl = min(len(route.lanes), self.lmax)
+        self.RST[r, :nl] = route.starts[:nl]
+        for i, lid in enumerate(route.lanes[:nl]):
+            k = self.local.setdefault(lid, len(self.local))
+            self.RLL[r, i] = k
+            self.RLID[r, i] = lid
+            self.RS[r, k] = route.starts[i]
+        lanes = frozenset(route.lanes)
+        partners: set[int] = set()
+        for lid in route.lanes:
+            partners.update(self.smap.relations(lid))
+        self.routes.append(route)
+        self.route_sets.append(lanes)
+        self.route_partners.append(frozenset(partners))
+        for q in range(r):
+            if self.route_partners[r] & self.route_sets[q]:
+                self._set_relation(r, q)
+            if self.route_partners[q] & lanes:
+                self._set_relation(q, r)
+        return r
+
+    def _set_relation(self, a: int, b: int) -> None:
+        rel = pair_relation(self.smap, self.routes[a], self.routes[b])
+        self.FLO[a, b], self.FHI[a, b], self.FOFF[a, b] = rel.follow_lo, rel.follow_hi, rel.follow_off
+        self.CA0[a, b], self.CA1[a, b], self.CB0[a, b], self.CB1[a, b] = rel.a0, rel.a1, rel.b0, rel.b1
+        self.CY[a, b] = rel.a_yields
+        if not math.isnan(rel.a0):
+            self.any_conflict = True
+
+    def _grow(self) -> None:
+        extra = 12
+        for name in ("RXY", "RH", "RENV", "RLEN", "RST", "RLL", "RLID", "RS"):
+            arr = getattr(self, name)
+            pad = np.full((extra, *arr.shape[1:]), np.inf if name == "RST" else (np.nan if name == "RS" else 0),
+                          dtype=arr.dtype)
+            setattr(self, name, np.concatenate([arr, pad]))
+        for name in ("FLO", "FHI", "FOFF", "CA0", "CA1", "CB0", "CB1", "CY"):
+            arr = getattr(self, name)
+            r = arr.shape[0]
+            fill: float | bool = False if name == "CY" else np.nan
+            new = np.full((r + extra, r + extra), fill, dtype=arr.dtype)
+            new[:r, :r] = arr
+            setattr(self, name, new)
+
+    def _lane_index(self, routes: NDArrayI64, s: NDArrayF64) -> NDArrayI64:
+        return (s[:, None] >= self.RST[routes]).sum(axis=1) - 1
+
+    def current_lanes(self) -> NDArrayI64:
+        return self.RLID[self.rp, self._lane_index(self.rp, self.s)]
+
+    # ------------------------------------------------------------------ geometry
+    def _pose(self) -> tuple[NDArrayF64, NDArrayF64]:
+        f = np.clip(self.s / ROUTE_DS_M, 0.0, _MAX_ROUTE_POINTS - 1.001)
+        k = f.astype(np.int64)
+        w = (f - k)[:, None]
+        p = self.RXY[self.rp, k] * (1.0 - w) + self.RXY[self.rp, k + 1] * w
+        h = self.RH[self.rp, k]
+        normal = np.stack([-np.sin(h), np.cos(h)], axis=1)
+        xy = p + self.d[:, None] * normal
+        in_lc = self.r2 >= 0
+        if in_lc.any():
+            tau = (self.t_s - self.lc_t0) / self.lc_T
+            t = np.clip(tau, 0.0, 1.0)
+            dq = 30.0 * t * t * (1.0 - t) * (1.0 - t) / self.lc_T
+            lat_v = np.where(in_lc, -self.lc_d0 * dq, 0.0)
+            h = h + np.arctan2(lat_v, np.maximum(self.v, 0.5))
+        return xy, h
+
+    # ------------------------------------------------------------------ one step
+    def _accelerations(self, xy: NDArrayF64, heading: NDArrayF64) -> NDArrayF64:
+        n = self.n
+        ar = np.arange(n)
+        sec = np.flatnonzero((self.r2 >= 0) & (np.abs(self.d) > LC_OCCUPY_M))
+        if sec.size:
+            ev = np.concatenate([ar, sec])
+            er = np.concatenate([self.rp, self.r2[sec]])
+            es = np.concatenate([self.s, self.s2[sec]])
+        else:
+            ev, er, es = ar, self.rp, self.s
+        li = self._lane_index(er, es)
+        ln = self.RLL[er, li]
+        u = es - self.RST[er, li]
+        ro, rc = er[:, None], er[None, :]
+        lon = self.RS[ro, ln[None, :]] + u[None, :]
+        flo = self.FLO[ro, rc]
+        vf = (es[None, :] >= flo) & (es[None, :] <= self.FHI[ro, rc])
+        if vf.any():
+            lon = np.where(np.isnan(lon) & vf, es[None, :] + self.FOFF[ro, rc], lon)
+        v_e = self.v[ev]
+        len_e = self.length[ev]
+        gap = lon - es[:, None] - 0.5 * (len_e[:, None] + len_e[None, :])
+        valid = (lon > es[:, None]) & (gap < LOOKAHEAD_M) & (ev[:, None] != ev[None, :])
+        vo = v_e[:, None]
+        s_star = self.s0[ev][:, None] + np.maximum(
+            0.0, vo * self.T[ev][:, None] + vo * (vo - v_e[None, :]) / self.sqrt_ab2[ev][:, None]
+        )
+        term_pair = np.where(valid, (s_star / np.maximum(gap, 0.2)) ** 2, 0.0)
+        term_e = term_pair.max(axis=1)
+        term = term_e[:n].copy()
+        if sec.size:
+            np.maximum.at(term, sec, term_e[n:])
+        if self.any_conflict:
+            term = np.maximum(term, self._conflict_term())
+        k = np.clip((self.s / ROUTE_DS_M).astype(np.int64), 0, _MAX_ROUTE_POINTS - 1)
+        v0 = np.minimum(self.v_des, self.RENV[self.rp, k])
+        if (self.yield_to >= 0).any():
+            y_term, y_cap = self._yield_term()
+            term = np.maximum(term, y_term)
+            v0 = np.minimum(v0, y_cap)
+        free = (self.v / np.maximum(v0, 0.1)) ** 4
+        return np.clip(self.a_max * (1.0 - free - term), -MAX_DECEL_MPS2, self.a_max)
+
+    def _obstacle_term(self, gap: NDArrayF64) -> NDArrayF64:
+        """IDM interaction term of a stopped obstacle ``gap`` metres ahead, (N,) -> (N,)."""
+        s_star = self.s0 + self.v * self.T + self.v * self.v / self.sqrt_ab2
+        return np.where(np.isfinite(gap), (s_star / np.maximum(gap, 0.2)) ** 2, 0.0)
+
+    def _conflict_term(self) -> NDArrayF64:
+        rp = self.rp
+        ro, rc = rp[:, None], rp[None, :]
+        a0, a1, b0, b1 = self.CA0[ro, rc], self.CA1[ro, rc], self.CB0[ro, rc], self.CB1[ro, rc]
+        has = ~np.isnan(a0)
+        if not has.any():
+            return np.zeros(self.n)
+        yields = self.CY[ro, rc] & has
+        half = 0.5 * self.length
+        front, rear = self.s + half, self.s - half
+        self.cleared |= has & (rear[None, :] > b1)
+        inside_j = has & (front[None, :] > b0) & ~self.cleared
+        t_j = np.maximum(b0 - front[None, :], 0.0) / np.maximum(self.v[None, :], 0.5)
+        dist_clear = np.maximum(a1 - rear[:, None], 0.0)
+        a = self.a_max[:, None]
+        vi = self.v[:, None]
+        t_clear = (-vi + np.sqrt(vi * vi + 2.0 * a * dist_clear)) / a
+        gap_ok = (t_j > np.maximum(self.tc[:, None], t_clear + 1.5)) & ~inside_j
+        before = front[:, None] < a0 + 0.5
+        waiting = yields & ~self.cleared & ~self.committed & before
+        near = (a0 - front[:, None]) < (vi * vi) / (2.0 * self.b[:, None]) + 4.0
+        commit_now = waiting & gap_ok & near
+        self.committed |= commit_now | (yields & ~before & ~self.cleared)
+        stop = waiting & ~gap_ok
+        prio = has & ~yields & self.committed.T & (rear[None, :] < b1) & before
+        obstacle = np.where(stop | prio, a0 - 1.0 - front[:, None], np.inf)
+        return self._obstacle_term(obstacle.min(axis=1))
+
+    def _yield_term(self) -> tuple[NDArrayF64, NDArrayF64]:
+        """Forced order at a highway merge: i lets ``yield_to[i]`` pass before it merges.
+
+        While the other is not yet clearly ahead (projected by distance to the merge point), i
+        holds its speed below the other's; once the other is ahead, i follows its projection.
+
+        Returns:
+            (N,) IDM interaction terms and (N,) caps on the desired speed (m/s, inf where none).
+        """
+        term = np.zeros(self.n)
+        cap = np.full(self.n, np.inf)
+        lanes = self.current_lanes()
+        for i in np.flatnonzero(self.yield_to >= 0).tolist():
+            j = int(self.yield_to[i])
+            if self.smap.meta[int(lanes[i])].kind is LaneKind.HIGHWAY and self.r2[i] < 0:
+                self.yield_to[i] = -1
+                continue
+            pi = self._merge_point(int(self.rp[i]))
+            pj = self._merge_point(int(self.rp[j]))
+            if pi is None or pj is None or self.s[j] > pj + 30.0:
+                continue
+            lon = self.s[j] + (pi - pj)
+            gap = lon - self.s[i] - 0.5 * (self.length[i] + self.length[j])
+            if gap < 2.0:
+                cap[i] = max(self.v[j] - 2.5, 3.0)
+                continue
+            v = self.v[i]
+            s_star = self.s0[i] + max(0.0, v * self.T[i] + v * (v - self.v[j]) / self.sqrt_ab2[i])
+            term[i] = (s_star / gap) ** 2
+        return term, cap
+
+    def _merge_point(self, r: int) -> float | None:
+        """Arc length along route ``r`` of the end of the first taper, or of the main lane beside it."""
+        route = self.routes[r]
+        for ramp in self.smap.ramps:
+            for lid in (ramp.taper, ramp.main_lanes[-1]):
+                if lid in self.route_sets[r]:
+                    i = route.lanes.index(lid)
+                    return float(route.starts[i] + self.smap.lengths_m[lid])
+        return None
+
+    # ------------------------------------------------------------------ lane changes
+    def _lane_changes(self, xy: NDArrayF64, heading: NDArrayF64) -> None:
+        lanes = self.current_lanes()
+        for i in range(self.n):
+            spec = self.specs[i]
+            if self.r2[i] >= 0 or self.t_s - self.lc_last_t[i] < 3.0 or self.v[i] < 2.0:
+                continue
+            lane_id = int(lanes[i])
+            meta = self.smap.meta[lane_id]
+            if meta.kind not in (LaneKind.STREET, LaneKind.HIGHWAY, LaneKind.AUX):
+                continue
+            mandatory = int(self.mandatory[i])
+            if meta.kind is LaneKind.AUX:
+                mandatory = 1
+            if mandatory and self.t_s < spec.mandatory_after_s and meta.kind is not LaneKind.AUX:
+                continue
+            if not mandatory and not spec.discretionary_lc:
+                continue
+            if self._dist_to_connector(i) < max(25.0, self.v[i] * spec.lc_duration_s + 8.0):
+                continue
+            seg = self.smap.lane(lane_id)
+            sides = [mandatory] if mandatory else [1, -1]
+            best: tuple[float, int, int] | None = None
+            for side in sides:
+                target = seg.left_neighbor if side > 0 else seg.right_neighbor
+                if target is None or self.smap.meta[target].kind is LaneKind.AUX and not mandatory:
+                    continue
+                score = self._mobil(i, side, xy, heading, bool(mandatory), meta.kind is LaneKind.HIGHWAY)
+                if score is not None and (best is None or score > best[0]):
+                    best = (score, side, target)
+            if best is not None:
+                self._start_lane_change(i, lane_id, best[2], xy)
+
+    def _dist_to_connector(self, i: int) -> float:
+        r = int(self.rp[i])
+        route = self.routes[r]
+        for k, lid in enumerate(route.lanes):
+            if route.starts[k] + self.smap.lengths_m[lid] < self.s[i]:
+                continue
+            if self.smap.meta[lid].kind in (LaneKind.CONNECTOR, LaneKind.TAPER):
+                return float(route.starts[k] - self.s[i])
+        return math.inf
+
+    def _mobil(self, i: int, side: int, xy: NDArrayF64, heading: NDArrayF64, mandatory: bool,
+               highway: bool) -> float | None:
+        spec = self.specs[i]
+        t = np.array([math.cos(heading[i]), math.sin(heading[i])])
+        nrm = np.array([-t[1], t[0]])
+        rel = xy - xy[i]
+        lon = rel @ t
+        lat = rel @ nrm
+        lane_w = 3.65
+        others = np.arange(self.n) != i
+        in_target = others & (np.abs(lat - side * lane_w) < 1.7)
+        in_current = others & (np.abs(lat) < 1.7)
+        half = 0.5 * self.length
+        v0_i = float(min(self.v_des[i], self.RENV[self.rp[i], int(self.s[i] / ROUTE_DS_M)]))
+
+        def nearest(mask: NDArrayBool, ahead: bool) -> int:
+            cand = np.flatnonzero(mask & ((lon > 0) if ahead else (lon <= 0)))
+            if cand.size == 0:
+                return -1
+            return int(cand[np.argmin(lon[cand])] if ahead else cand[np.argmax(lon[cand])])
+
+        def gap(back: int, front: int) -> float:
+            return float(lon[front] - lon[back] - half[front] - half[back])
+
+        def acc(k: int, lead: int, lead_is_i: bool = False) -> float:
+            if lead < 0:
+                return _idm_scalar(float(self.v[k]), 0.0, math.inf, self.specs[k], float(self.v_des[k]))
+            g = float(lon[lead] - lon[k] - half[lead] - half[k])
+            return _idm_scalar(float(self.v[k]), float(self.v[lead]), g, self.specs[k], float(self.v_des[k]))
+
+        new_lead = nearest(in_target, True)
+        new_foll = nearest(in_target, False)
+        old_lead = nearest(in_current, True)
+        old_foll = nearest(in_current, False)
+        if new_lead >= 0 and gap(i, new_lead) < 1.0:
+            return None
+        if new_foll >= 0 and gap(new_foll, i) < 1.0:
+            return None
+        if spec.lc_ahead_of >= 0 and not (in_target[spec.lc_ahead_of] and lon[spec.lc_ahead_of] < 0):
+            return None
+        if spec.lc_behind_of >= 0 and lon[spec.lc_behind_of] <= 0:
+            return None
+        a_i_new = (
+            _idm_scalar(float(self.v[i]), float(self.v[new_lead]), gap(i, new_lead), spec, v0_i)
+            if new_lead >= 0 else _idm_scalar(float(self.v[i]), 0.0, math.inf, spec, v0_i)
+        )
+        a_n_new = 0.0
+        if new_foll >= 0:
+            a_n_new = _idm_scalar(float(self.v[new_foll]), float(self.v[i]), gap(new_foll, i), self.specs[new_foll],
+                                  float(self.v_des[new_foll]))
+            if a_n_new < -spec.b_safe:
+                return None
+        if a_i_new < -spec.b_safe:
+            return None
+        if mandatory:
+            return 1.0
+        a_i = float(self.acc[i])
+        a_n = acc(new_foll, new_lead) if new_foll >= 0 else 0.0
+        a_o = acc(old_foll, i) if old_foll >= 0 else 0.0
+        a_o_new = acc(old_foll, old_lead) if old_foll >= 0 else 0.0
+        incentive = a_i_new - a_i + spec.politeness * ((a_n_new - a_n) + (a_o_new - a_o))
+        bias = (KEEP_RIGHT_BIAS_MPS2 if side < 0 else -KEEP_RIGHT_BIAS_MPS2) if highway else 0.0
+        score = incentive + bias - MOBIL_THRESHOLD_MPS2
+        return score if score > 0 else None
+
+    def _start_lane_change(self, i: int, lane_from: int, lane_to: int, xy: NDArrayF64) -> None:
+        spec = self.specs[i]
+        r_old = int(self.rp[i])
+        old = self.routes[r_old]
+        k = old.lanes.index(lane_from)
+        u = float(self.s[i] - old.starts[k])
+        u_new = u * self.smap.lengths_m[lane_to] / self.smap.lengths_m[lane_from]
+        passed = sum(1 for lid in old.lanes[:k] if self.smap.meta[lid].kind is LaneKind.CONNECTOR)
+        min_len = u_new + float(self.v_des[i]) * 6.0 + 40.0
+        new_lanes = extend_lanes(self.smap, [lane_to], min_len, spec.turns[passed:], self.rng, spec.take_exits)
+        r_new = self._add_route(build_route(self.smap, new_lanes))
+        kk = min(int(u_new / ROUTE_DS_M), _MAX_ROUTE_POINTS - 2)
+        h = self.RH[r_new, kk]
+        p_new = self.RXY[r_new, kk] + (u_new / ROUTE_DS_M - kk) * (self.RXY[r_new, kk + 1] - self.RXY[r_new, kk])
+        d0 = float((xy[i] - p_new) @ np.array([-math.sin(h), math.cos(h)]))
+        self.r2[i] = r_old
+        self.s2[i] = self.s[i]
+        self.rp[i] = r_new
+        self.s[i] = u_new
+        self.d[i] = d0
+        self.lc_d0[i] = d0
+        self.lc_t0[i] = self.t_s
+        self.lc_T[i] = spec.lc_duration_s
+        self.lc_last_t[i] = self.t_s
+        self.lc_count[i] += 1
+        self.mandatory[i] = 0
+        self.committed[i, :] = False
+        self.cleared[i, :] = False
+        self.cleared[:, i] = False
+        self.committed[:, i] = False
+        self._lc_events.append((i, lane_from, lane_to))
+
+    # ------------------------------------------------------------------ run
+    def run(self, num_steps: int) -> SimResult:
+        n = self.n
+        out_xy = np.zeros((n, num_steps, 2))
+        out_h = np.zeros((n, num_steps))
+        out_v = np.zeros((n, num_steps))
+        out_lane = np.zeros((n, num_steps), dtype=np.int64)
+        out_acc = np.zeros((n, num_steps))
+        out_s = np.zeros((n, num_steps))
+        lc_step = np.full(n, -1, dtype=np.int64)
+        lc_from = np.full(n, -1, dtype=np.int64)
+        lc_to = np.full(n, -1, dtype=np.int64)
+        self._lc_events: list[tuple[int, int, int]] = []
+        for step in range(num_steps):
+            xy, h = self._pose()
+            out_xy[:, step] = xy
+            out_h[:, step] = h
+            out_v[:, step] = self.v
+            out_lane[:, step] = self.current_lanes()
+            out_s[:, step] = self.s
+            if step == num_steps - 1:
+                break
+            if step % MOBIL_EVERY == 0 and step > 0:
+                self._lc_events = []
+                self._lane_changes(xy, h)
+                for i, a, b in self._lc_events:
+                    if lc_step[i] < 0:
+                        lc_step[i], lc_from[i], lc_to[i] = step, a, b
+                if self._lc_events:
+                    xy, h = self._pose()
+            acc = self._accelerations(xy, h)
+            self.acc = acc
+            out_acc[:, step] = acc
+            v_new = np.maximum(self.v + acc * DT_S, 0.0)
+            stopping = (v_new == 0.0) & (acc < 0)
+            ds = np.where(stopping, self.v * self.v / (2.0 * np.maximum(-acc, 1e-6)), 0.5 * (self.v + v_new) * DT_S)
+            ds = np.minimum(ds, np.maximum(self.RLEN[self.rp] - self.s, 0.0))
+            self.s += ds
+            self.s2 += ds
+            self.v = v_new
+            self.t_s += DT_S
+            in_lc = self.r2 >= 0
+            if in_lc.any():
+                tau = (self.t_s - self.lc_t0) / self.lc_T
+                self.d = np.where(in_lc, self.lc_d0 * (1.0 - _quintic(tau)), self.d)
+                done = in_lc & (tau >= 1.0)
+                self.r2[done] = -1
+                self.d[done] = 0.0
+        out_acc[:, -1] = out_acc[:, -2]
+        return SimResult(out_xy, out_h, out_v, out_lane, out_s, lc_step, lc_from, lc_to, out_acc)
