@@ -20,6 +20,8 @@ import math
 from dataclasses import dataclass
 from typing import Final
 
+import numpy as np
+
 from cgtp_data.config import FeatureConfig
 from cgtp_data.maps.lane_graph import LaneCandidate, LaneGraph
 from cgtp_data.types import NDArrayF64
@@ -62,16 +64,22 @@ def find_start_lanes(
     of its successors is a start lane too: both describe the same future from the same joint.
     """
     radii = cfg.lane_search_radii_m
-    near = graph.lanes_near(position_xy, max(max(radii), NEIGHBOR_RADIUS_M))
-    aligned = [c for c in near if _angle_diff(c.direction_rad, heading_rad) <= cfg.max_heading_diff_rad]
-    if not aligned:
+    ids, dist, arc, direction = graph.lanes_near_arrays(position_xy, max(max(radii), NEIGHBOR_RADIUS_M))
+    dheading = np.abs((direction - heading_rad + math.pi) % (2.0 * math.pi) - math.pi)
+    ok = dheading <= cfg.max_heading_diff_rad
+    if not ok.any():
         return []
-    nearest = min(c.distance_m for c in aligned)
+    nearest = float(dist[ok].min())
     radius = next((r for r in radii if nearest <= r), None)
     if radius is None:
         return []
-    reach = max(radius, NEIGHBOR_RADIUS_M)
-    aligned = [c for c in aligned if c.distance_m <= reach]
+    ok &= dist <= max(radius, NEIGHBOR_RADIUS_M)
+    aligned = [
+        LaneCandidate(lane_id=int(i), distance_m=float(d), arc_length_m=float(s), direction_rad=float(h))
+        for i, d, s, h in zip(
+            ids[ok].tolist(), dist[ok].tolist(), arc[ok].tolist(), direction[ok].tolist(), strict=True
+        )
+    ]
     ids = {c.lane_id for c in aligned}
     aligned = [
         c

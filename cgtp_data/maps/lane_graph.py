@@ -202,6 +202,41 @@ class LaneGraph:
         # A segment spanning several cells appears more than once; callers tolerate repeats.
         return found[0] if len(found) == 1 else np.concatenate(found)
 
+    def lanes_near_arrays(
+        self, xy: NDArrayF64, radius_m: float
+    ) -> tuple[NDArrayI64, NDArrayF64, NDArrayF64, NDArrayF64]:
+        """Vectorised form of :meth:`lanes_near`, unsorted.
+
+        Returns:
+            (lane_ids int64, distance_m, arc_length_m, direction_rad), one entry per lane within
+            ``radius_m`` of ``xy`` (its closest projection); see :class:`LaneCandidate`.
+        """
+        point = np.asarray(xy, dtype=np.float64)
+        segs = self._segments_near(point, radius_m)
+        empty = np.zeros(0)
+        if segs.size == 0:
+            return np.zeros(0, dtype=np.int64), empty, empty, empty
+        a = self._seg_start[segs]
+        ab = self._seg_end[segs] - a
+        len2 = (ab * ab).sum(axis=1)
+        t = np.clip(((point - a) * ab).sum(axis=1) / np.maximum(len2, 1e-12), 0.0, 1.0)
+        rel = a + t[:, None] * ab - point
+        dist = np.sqrt((rel * rel).sum(axis=1))
+        keep = dist <= radius_m
+        if not keep.any():
+            return np.zeros(0, dtype=np.int64), empty, empty, empty
+        segs, t, dist, ab, len2 = segs[keep], t[keep], dist[keep], ab[keep], len2[keep]
+        lane_k = self._seg_lane[segs]
+        # Closest segment per lane: sort by (lane, distance, segment) and take the first of each lane.
+        order = np.lexsort((segs, dist, lane_k))
+        sorted_lane = lane_k[order]
+        first = np.ones(len(order), dtype=bool)
+        first[1:] = sorted_lane[1:] != sorted_lane[:-1]
+        best = order[first]
+        arc = self._seg_s0[segs[best]] + t[best] * np.sqrt(len2[best])
+        direction = np.arctan2(ab[best, 1], ab[best, 0])
+        return self._index_lane_ids[lane_k[best]], dist[best], arc, direction
+
     def lanes_near(self, xy: NDArrayF64, radius_m: float) -> list[LaneCandidate]:
         """Lanes whose centerline passes within ``radius_m`` of ``xy``.
 
@@ -212,37 +247,10 @@ class LaneGraph:
         Returns:
             One candidate per lane (its closest projection), sorted by distance then lane id.
         """
-        point = np.asarray(xy, dtype=np.float64)
-        segs = self._segments_near(point, radius_m)
-        if segs.size == 0:
-            return []
-        a = self._seg_start[segs]
-        b = self._seg_end[segs]
-        ab = b - a
-        len2 = (ab * ab).sum(axis=1)
-        t = np.clip(((point - a) * ab).sum(axis=1) / np.maximum(len2, 1e-12), 0.0, 1.0)
-        proj = a + t[:, None] * ab
-        dist = np.sqrt(((proj - point) ** 2).sum(axis=1))
-        keep = dist <= radius_m
-        if not keep.any():
-            return []
-        segs, t, dist, ab, len2 = segs[keep], t[keep], dist[keep], ab[keep], len2[keep]
-        lane_k = self._seg_lane[segs]
-        # Closest segment per lane: sort by (lane, distance, segment) and take the first of each lane.
-        order = np.lexsort((segs, dist, lane_k))
-        first = np.ones(len(order), dtype=bool)
-        first[1:] = lane_k[order][1:] != lane_k[order][:-1]
-        best = order[first]
-        arc = self._seg_s0[segs[best]] + t[best] * np.sqrt(len2[best])
-        direction = np.arctan2(ab[best, 1], ab[best, 0])
+        ids, dist, arc, direction = self.lanes_near_arrays(xy, radius_m)
         out = [
-            LaneCandidate(
-                lane_id=int(self._index_lane_ids[lane_k[i]]),
-                distance_m=float(dist[i]),
-                arc_length_m=float(arc[j]),
-                direction_rad=float(direction[j]),
-            )
-            for j, i in enumerate(best)
+            LaneCandidate(lane_id=int(i), distance_m=float(d), arc_length_m=float(s), direction_rad=float(h))
+            for i, d, s, h in zip(ids.tolist(), dist.tolist(), arc.tolist(), direction.tolist(), strict=True)
         ]
         out.sort(key=lambda c: (c.distance_m, c.lane_id))
         return out

@@ -14,17 +14,17 @@ import math
 from pathlib import Path
 
 import numpy as np
-import pyarrow.parquet as pq
 
-from cgtp_data.store.manifest import SHARDS_DIR, ShardEntry, new_manifest, write_manifest
+from cgtp_data.config import StoreConfig
+from cgtp_data.store.manifest import SHARDS_DIR, new_manifest, write_manifest
 from cgtp_data.store.schema import (
-    AgentFeatures,
     F_A,
+    AgentFeatures,
     Sample,
     StoreDims,
     sample_schema,
-    samples_to_record_batch,
 )
+from cgtp_data.store.writer import ShardWriter
 
 TINY_DIMS = StoreDims(t_obs=6, t_fut=8, num_others=3, num_lanes=2, goals_per_lane=40, goal_spacing_m=0.5)
 DT_S = 0.1
@@ -184,38 +184,20 @@ def build_store(
     rows_per_row_group: int = 16,
     seed: int = 0,
 ) -> Path:
-    """Write a store of ``num_samples`` samples under ``root``; returns ``root``."""
+    """Write a store of ``num_samples`` samples under ``root`` with the real shard writer; returns ``root``."""
     root = Path(root)
-    (root / SHARDS_DIR).mkdir(parents=True, exist_ok=True)
+    root.mkdir(parents=True, exist_ok=True)
     rng = np.random.default_rng(seed)
     config_hash = "test" + hashlib.sha256(f"{dims}{seed}".encode()).hexdigest()[:12]
     schema = sample_schema(dims, config_hash)
     manifest = new_manifest("synthetic", "train", config_hash, "test", {"builder": "tests"}, dims)
-    samples = [make_sample(i, dims, rng) for i in range(num_samples)]
-    for shard, start in enumerate(range(0, num_samples, rows_per_shard)):
-        batch = samples_to_record_batch(samples[start : start + rows_per_shard], schema)
-        rel = f"{SHARDS_DIR}/train-w0-{shard:05d}.parquet"
-        path = root / rel
-        pq.write_table(
-            pa_table(batch), path, row_group_size=rows_per_row_group, compression="zstd", compression_level=3
-        )
-        meta = pq.read_metadata(path)
-        manifest.shards.append(
-            ShardEntry(
-                path=rel,
-                num_rows=batch.num_rows,
-                num_bytes=path.stat().st_size,
-                sha256=hashlib.sha256(path.read_bytes()).hexdigest(),
-                num_row_groups=meta.num_row_groups,
-            )
-        )
+    store_config = StoreConfig(rows_per_shard=rows_per_shard, rows_per_row_group=rows_per_row_group)
+    with ShardWriter(root, lambda seq: f"{SHARDS_DIR}/train-w0-{seq:05d}.parquet", schema, store_config) as writer:
+        for start in range(0, num_samples, rows_per_row_group):
+            stop = min(num_samples, start + rows_per_row_group)
+            writer.write_samples([make_sample(i, dims, rng) for i in range(start, stop)])
+    manifest.shards.extend(writer.entries)
     manifest.complete = True
     manifest.source_count = num_samples
     write_manifest(root, manifest)
     return root
-
-
-def pa_table(batch):  # type: ignore[no-untyped-def]
-    import pyarrow as pa
-
-    return pa.Table.from_batches([batch])
