@@ -4,7 +4,7 @@
 
 Without --shards it builds a store of ``--samples`` synthetic samples at the paper's dims
 (T_obs 20, T_fut 30, O 14, P 6, G 200) with the test store builder, in a temporary directory.
-"workers 0" reads in the main process (one core); per-core figures divide by max(1, workers).
+Lane-segment ids are not read (training does not need them). "workers 0" reads in the main process (one core); per-core figures divide by max(1, workers).
 """
 
 from __future__ import annotations
@@ -24,7 +24,7 @@ PAPER_DIMS = StoreDims(t_obs=20, t_fut=30, num_others=14, num_lanes=6, goals_per
 
 
 def measure(store: Path, batch_size: int, workers: int, epochs: int) -> float:
-    ds = StoreDataset(store, batch_size=batch_size, shuffle=True, shuffle_buffer=1024, seed=0)
+    ds = StoreDataset(store, batch_size=batch_size, shuffle=True, shuffle_buffer=1024, seed=0, lane_ids=False)
     best = 0.0
     for epoch in range(epochs):
         ds.set_epoch(epoch)

@@ -19,6 +19,7 @@ All work is vectorised over rows; there is no Python loop over samples.
 from __future__ import annotations
 
 import logging
+import warnings
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, fields
 from pathlib import Path
@@ -77,7 +78,8 @@ class AgentBatch:
     Attributes:
         agent_vectors: (B, O1, Tv, F_A) float32; agent_vectors_valid (B, O1, Tv) bool.
         lane_vectors: (B, P, G1, F_L) float32; lane_vectors_valid (B, P, G1) bool.
-        goal_xy: (B, K, 2) float32; goal_valid (B, K) bool; goal_lane_segment_id (B, K) int64.
+        goal_xy: (B, K, 2) float32; goal_valid (B, K) bool; goal_lane_segment_id (B, K) int64, or
+            (B, 0) when the loader skips lane ids (training).
         history_xy: (B, T_obs, 2) float32; history_valid (B, T_obs) bool.
         future_xy: (B, T_fut, 2) float32; future_valid (B, T_fut) bool.
         velocity_xy: (B, 2) float32, m/s.
@@ -201,19 +203,23 @@ def open_store(store: Path | str) -> StoreInfo:
     return StoreInfo(root=root, manifest=manifest, units=tuple(units))
 
 
-def _read_columns() -> list[str]:
+def _read_columns(lane_ids: bool) -> list[str]:
     cols = list(TOP_READ_FIELDS)
     for agent in AGENT_COLUMNS:
-        cols.extend(f"{agent}.{name}" for name in AGENT_READ_FIELDS)
+        cols.extend(f"{agent}.{name}" for name in AGENT_READ_FIELDS
+                    if lane_ids or name != "goal_lane_segment_id")
     return cols
 
 
-def read_unit(path: str, row_group: int) -> dict[str, np.ndarray]:
-    """Decode one row group into ``{"agent_a.goal_xy": (n, K, 2), ...}`` numpy arrays."""
+def read_unit(path: str, row_group: int, lane_ids: bool = True) -> dict[str, np.ndarray]:
+    """Decode one row group into ``{"agent_a.goal_xy": (n, K, 2), ...}`` numpy arrays.
+
+    ``lane_ids=False`` skips the (K,) int64 lane-segment ids (only the CR metric needs them).
+    """
     pf = pq.ParquetFile(path)
     check_schema_version(pf.schema_arrow.metadata, path)
     try:
-        table = pf.read_row_group(row_group, columns=_read_columns())
+        table = pf.read_row_group(row_group, columns=_read_columns(lane_ids))
     except (pa.ArrowInvalid, KeyError) as exc:
         raise SchemaMismatchError(f"{path}: row group {row_group} lacks a column the loader needs ({exc})") from exc
     return decode_batch(table)
@@ -230,6 +236,9 @@ def _agent_tensors(arrays: dict[str, np.ndarray], agent: str, dims: StoreDims) -
     def t(x: np.ndarray, dtype: np.dtype | type) -> torch.Tensor:
         return torch.from_numpy(np.ascontiguousarray(x, dtype=dtype))
 
+    key = f"{agent}.goal_lane_segment_id"
+    lane_ids = t(arrays[key], np.int64) if key in arrays else torch.empty((len(goal_xy), 0), dtype=torch.int64)
+
     return AgentBatch(
         agent_vectors=t(get("agent_vectors"), np.float32),
         agent_vectors_valid=t(get("agent_vectors_valid"), np.bool_),
@@ -237,7 +246,7 @@ def _agent_tensors(arrays: dict[str, np.ndarray], agent: str, dims: StoreDims) -
         lane_vectors_valid=torch.from_numpy(lanes_valid),
         goal_xy=torch.from_numpy(goal_xy),
         goal_valid=torch.from_numpy(goal_valid),
-        goal_lane_segment_id=t(get("goal_lane_segment_id"), np.int64),
+        goal_lane_segment_id=lane_ids,
         history_xy=t(get("history_xy"), np.float32),
         history_valid=t(get("history_valid"), np.bool_),
         future_xy=t(get("future_xy"), np.float32),
@@ -252,7 +261,17 @@ def _agent_tensors(arrays: dict[str, np.ndarray], agent: str, dims: StoreDims) -
 
 
 def collate_arrays(arrays: dict[str, np.ndarray], dims: StoreDims) -> PairBatch:
-    """Decoded rows (see :func:`read_unit`) to one :class:`PairBatch`, vectorised over rows."""
+    """Decoded rows (see :func:`read_unit`) to one :class:`PairBatch`, vectorised over rows.
+
+    Arrays that come zero-copy from Arrow are read-only; the tensors share them (no copy), and
+    nothing in the model writes into its inputs.
+    """
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message="The given NumPy array is not writable")
+        return _collate(arrays, dims)
+
+
+def _collate(arrays: dict[str, np.ndarray], dims: StoreDims) -> PairBatch:
     junction = arrays["is_junction"]
     if junction.dtype == object:  # nullable bool column with nulls
         junction = np.array([bool(v) if v is not None else False for v in junction], dtype=bool)
@@ -291,6 +310,7 @@ class StoreDataset(IterableDataset[PairBatch]):
         drop_last: drop each consumer's final short batch.
         rank, world_size: distributed position; ``None`` reads ``torch.distributed`` if initialised.
         limit: read at most this many units (row groups) per epoch, over all consumers (smoke runs).
+        lane_ids: also read the goal lane-segment ids (needed by the CR metric, not by training).
     """
 
     def __init__(
@@ -304,6 +324,7 @@ class StoreDataset(IterableDataset[PairBatch]):
         rank: int | None = None,
         world_size: int | None = None,
         limit: int | None = None,
+        lane_ids: bool = True,
     ) -> None:
         super().__init__()
         if batch_size < 1:
@@ -319,6 +340,7 @@ class StoreDataset(IterableDataset[PairBatch]):
         self.rank = rank
         self.world_size = world_size
         self.limit = limit
+        self.lane_ids = lane_ids
         self.epoch = 0
 
     @property
@@ -357,7 +379,7 @@ class StoreDataset(IterableDataset[PairBatch]):
         pool: list[dict[str, np.ndarray]] = []
         pooled = 0
         for path, row_group, _ in units:
-            arrays = read_unit(path, row_group)
+            arrays = read_unit(path, row_group, self.lane_ids)
             pool.append(arrays)
             pooled += _rows(arrays)
             if pooled >= max(self.shuffle_buffer, self.batch_size):

@@ -252,7 +252,8 @@ def validate(model: CGTPModel, store: Path, config: RunConfig, device: torch.dev
     """Validation losses (teacher-forced) and joint metrics at K = 25 on ``store``."""
     model.eval()
     meter = _Meter()
-    dataset = StoreDataset(store, config.infer.batch_size, shuffle=False, rank=0, world_size=1, limit=limit_units)
+    dataset = StoreDataset(store, config.infer.batch_size, shuffle=False, rank=0, world_size=1, limit=limit_units,
+                           lane_ids=False)
     with torch.no_grad():
         for batch in make_loader(dataset):
             batch = batch.to(device)
@@ -294,7 +295,8 @@ def train(request: TrainRequest) -> TrainSummary:
         torch.use_deterministic_algorithms(True)
 
     dataset = StoreDataset(request.shards, tc.batch_size, shuffle=True, shuffle_buffer=tc.shuffle_buffer,
-                           seed=tc.seed, rank=dist.rank, world_size=dist.world_size, limit=request.limit_units)
+                           seed=tc.seed, rank=dist.rank, world_size=dist.world_size, limit=request.limit_units,
+                           lane_ids=False)
     store_id = _store_identity(dataset)
     model = build_model(config.model_name, dataset.dims, config.model, config.loss).to(device)
     optimizer = torch.optim.Adam(model.parameters(), lr=tc.lr, weight_decay=tc.weight_decay)

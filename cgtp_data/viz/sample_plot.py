@@ -37,6 +37,10 @@ OTHER_COLOR: Final = "#555555"
 LABEL: Final = {"agent_a": "A", "agent_b": "B"}
 MARGIN_M: Final = 6.0
 MIN_HALF_SPAN_M: Final = 20.0
+LANE_FRAME_FACTOR: Final = 1.3
+"""Lane points count for the panel's extent up to this factor times the farthest agent point ..."""
+MIN_LANE_FRAME_M: Final = 40.0
+"""... and at least this far from the agent (metres)."""
 
 
 @dataclass(frozen=True)
@@ -144,9 +148,9 @@ def _draw_panel(ax: Axes, me: _Agent, other: _Agent, dims: StoreDims, prediction
     # Lanes: the partner's (faint, dashed) under mine.
     for lane in _lanes(other, dims):
         ax.plot(*to_me(lane).T, color=COLOR[other.role], lw=1.0, ls=(0, (4, 3)), alpha=0.35, zorder=1)
-    for lane in _lanes(me, dims):
+    own_lanes = _lanes(me, dims)
+    for lane in own_lanes:
         ax.plot(*lane.T, color=LANE_COLOR, lw=5.0, alpha=0.25, solid_capstyle="round", zorder=1)
-        extent.append(lane[:1])  # lanes run 100 m ahead: frame the agents, let the lanes leave the panel
     goals = me.goal_xy[me.goal_valid]
     if len(goals):
         ax.scatter(goals[:, 0], goals[:, 1], s=2.5, color=GOAL_COLOR, alpha=0.6, linewidths=0, zorder=2)
@@ -189,7 +193,13 @@ def _draw_panel(ax: Axes, me: _Agent, other: _Agent, dims: StoreDims, prediction
             g = g if is_me else to_me(g)
             ax.scatter(g[0, 0], g[0, 1], marker="*", s=190, color=GOAL_COLOR, edgecolors=c, linewidths=1.3, zorder=9)
 
+    # Frame the agents; lanes (100 m ahead) count only within LANE_FRAME_FACTOR of the agents' reach.
     pts = np.vstack(extent) if extent else np.zeros((1, 2))
+    reach = max(float(np.linalg.norm(pts, axis=1).max()) * LANE_FRAME_FACTOR, MIN_LANE_FRAME_M)
+    for lane in own_lanes:
+        near = lane[np.linalg.norm(lane, axis=1) <= reach]
+        if len(near):
+            pts = np.vstack([pts, near])
     lo, hi = pts.min(axis=0), pts.max(axis=0)
     center = (lo + hi) / 2
     half = max(float((hi - lo).max()) / 2 + MARGIN_M, MIN_HALF_SPAN_M)
@@ -234,7 +244,7 @@ def _legend_handles(with_predictions: bool) -> list[Line2D]:
         Line2D([], [], color=COLOR["agent_a"], lw=2.0, ls="--", label="A true future"),
         Line2D([], [], color=COLOR["agent_b"], lw=2.2, marker="o", ms=3, label="B history"),
         Line2D([], [], color=COLOR["agent_b"], lw=2.0, ls="--", label="B true future"),
-        Line2D([], [], color="black", marker="X", ls="", ms=8, label="true endpoint"),
+        Line2D([], [], color="black", marker="X", ls="", ms=8, label="true endpoint (agent's colour)"),
         Line2D([], [], color=GOAL_COLOR, marker="*", ls="", ms=12, label="true goal (nearest candidate)"),
         Line2D([], [], color=GOAL_COLOR, marker=".", ls="", ms=5, label="goal candidates"),
         Line2D([], [], color=LANE_COLOR, lw=5, alpha=0.35, label="own future lanes"),
@@ -270,10 +280,10 @@ def plot_sample(row: Mapping[str, Any], dims: StoreDims, out: Path | str,
                 value = value[0] if isinstance(value, np.ndarray) else value
                 if value is not None and str(value) not in ("", "None"):
                     extra.append(f"{key} {value}")
-        fig.suptitle(f"sample {sample_id}" + (f"   ({', '.join(extra)})" if extra else ""), fontsize=12)
         n_pred = 0 if predictions is None else int(predictions.valid.sum())
-        if n_pred:
-            fig.text(0.5, 0.905, f"{n_pred} predicted pairs, opacity by score", ha="center", fontsize=9)
+        if predictions is not None:
+            extra.append(f"{n_pred} predicted pairs, opacity by score")
+        fig.suptitle(f"sample {sample_id}" + (f"\n{', '.join(extra)}" if extra else ""), fontsize=12)
         fig.legend(handles=_legend_handles(predictions is not None), loc="lower center",
                    ncol=6 if predictions is not None else 5, fontsize=9, frameon=False)
         fig.subplots_adjust(left=0.05, right=0.98, top=0.88, bottom=0.17, wspace=0.18)

@@ -13,7 +13,6 @@ over files, so a thread pool per file would only oversubscribe the cores). See
 from __future__ import annotations
 
 import difflib
-import logging
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Final
@@ -25,8 +24,6 @@ import pyarrow.csv as pacsv
 
 from cgtp_data.errors import RawDataError, SceneError
 from cgtp_data.types import NDArrayBool, NDArrayF64, NDArrayI64
-
-log = logging.getLogger(__name__)
 
 COL_TIMESTAMP: Final = "TIMESTAMP"
 COL_TRACK_ID: Final = "TRACK_ID"

@@ -6,8 +6,10 @@ from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
+import pyarrow.csv as pacsv
 import pytest
 
+from cgtp_data.datasets.argoverse import csv_reader
 from cgtp_data.datasets.argoverse.csv_reader import read_sequence_csv
 from cgtp_data.errors import RawDataError, SceneError
 from tests.cgtp_data.datasets.argoverse.av1_files import HEADER, sequence_rows, timestamps, write_csv
@@ -149,3 +151,17 @@ def test_crlf_and_bom_are_accepted(tmp_path: Path) -> None:
     path.write_bytes(b"\xef\xbb\xbf" + text.encode())
     seq = read_sequence_csv(path)
     assert seq.num_steps == 5 and seq.city == "PIT" and seq.valid.all()
+
+
+@pytest.mark.unit
+def test_a_file_larger_than_one_read_block_gives_the_same_sequence(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    path = write_csv(tmp_path / "big.csv", sequence_rows(others=20, gaps={"other3": [7]}))
+    ref = read_sequence_csv(path)
+    monkeypatch.setattr(csv_reader, "_READ_OPTIONS", pacsv.ReadOptions(use_threads=False, block_size=4096))
+    assert csv_reader.pacsv.read_csv(path, read_options=csv_reader._READ_OPTIONS).column(0).num_chunks > 1
+    chunked = read_sequence_csv(path)
+    assert chunked.track_ids == ref.track_ids and chunked.object_types == ref.object_types
+    np.testing.assert_array_equal(chunked.xy, ref.xy)
+    np.testing.assert_array_equal(chunked.valid, ref.valid)

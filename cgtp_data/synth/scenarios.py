@@ -1,0 +1,489 @@
+"""Scene designs: where A and B start, how they behave, the background, and the checks that the
+intended interaction really happened.
+
+Vehicle 0 is A (``AGENT``, the lane keeper / influencer), vehicle 1 is B (``AV``, the one that cuts
+in, yields, merges or turns left). A scene is *junction* when A or B is inside an intersection or
+on the last lane segment before its stop line at some step.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from enum import Enum, unique
+from typing import Final
+
+import numpy as np
+
+from cgtp_data.maps.lane_graph import TurnDirection
+from cgtp_data.synth.road_network import HIGHWAY_LANES, Intersection, LaneKind, Link, SynthMap
+from cgtp_data.synth.routes import extend_lanes
+from cgtp_data.synth.simulator import SimResult, VehicleSpec
+from cgtp_data.types import NDArrayF64
+
+SCENE_HORIZON_S: Final = 4.9
+
+
+@unique
+class InteractionKind(Enum):
+    CUT_IN = "cut-in"
+    YIELD = "yield"
+    MERGE = "merge"
+    LEFT_TURN = "left-turn"
+
+
+JUNCTION_ONLY: Final = frozenset({InteractionKind.LEFT_TURN})
+
+
+@dataclass
+class Design:
+    """A scene to simulate: vehicle specs (0 = A, 1 = B) and what to verify afterwards.
+
+    Attributes:
+        conflict_a / conflict_b: for junction yield / left-turn / merge scenes, the conflict zone
+            ``(start, end)`` in metres along A's and B's initial routes.
+        b_connector: the connector lane B must enter (left-turn, junction merge), or -1.
+    """
+
+    kind: InteractionKind
+    junction: bool
+    specs: list[VehicleSpec]
+    conflict_a: tuple[float, float] | None = None
+    conflict_b: tuple[float, float] | None = None
+    b_connector: int = -1
+    notes: dict[str, float] = field(default_factory=dict)
+
+
+# ---------------------------------------------------------------------------- vehicles
+def _car(rng: np.random.Generator, background: bool) -> tuple[float, float]:
+    r = rng.random()
+    if background and r < 0.05:
+        return float(rng.uniform(7.5, 11.0)), float(rng.uniform(2.4, 2.55))  # truck / bus
+    if r < 0.15:
+        return float(rng.uniform(5.0, 5.8)), float(rng.uniform(1.95, 2.1))  # van / SUV
+    return float(rng.uniform(4.2, 5.0)), float(rng.uniform(1.75, 1.95))
+
+
+def _spec(
+    rng: np.random.Generator, lanes: list[int], s0: float, v0: float, v_des: float, background: bool, **kw: object
+) -> VehicleSpec:
+    length, width = _car(rng, background)
+    if length > 7.0:
+        v_des = min(v_des, 0.85 * v_des + 1.0)
+    return VehicleSpec(
+        lanes=lanes,
+        s0=s0,
+        v0=v0,
+        v_des=v_des,
+        length=length,
+        width=width,
+        headway_s=float(rng.uniform(1.0, 1.8)),
+        a_max=float(rng.uniform(1.2, 2.0)),
+        b_comf=float(rng.uniform(1.7, 2.5)),
+        s_min=float(rng.uniform(1.8, 2.8)),
+        crit_gap_s=float(rng.uniform(4.0, 6.0)),
+        politeness=float(rng.uniform(0.1, 0.5)),
+        lc_duration_s=float(rng.uniform(3.0, 4.5)),
+        **kw,  # type: ignore[arg-type]
+    )
+
+
+def _link_pos(smap: SynthMap, link: Link, k: int, x: float) -> tuple[int, float]:
+    """(lane id, arc length in it) at ``x`` metres from the start of lane ``k`` of ``link``."""
+    ids = link.lanes[k]
+    for lid in ids:
+        length = smap.lengths_m[lid]
+        if x < length or lid == ids[-1]:
+            return lid, min(max(x, 0.0), length)
+        x -= length
+    raise AssertionError("unreachable")
+
+
+def _hw_pos(smap: SynthMap, cw: int, k: int, x: float) -> tuple[int, float]:
+    ids = smap.highway[cw][k]
+    seg = smap.lengths_m[ids[0]]
+    i = min(max(int(x // seg), 0), len(ids) - 1)
+    return ids[i], x - i * seg
+
+
+def _route(smap: SynthMap, lane: int, u: float, v_des: float, turns: list[TurnDirection],
+           rng: np.random.Generator, exits: bool = False) -> list[int]:
+    return extend_lanes(smap, [lane], u + v_des * 6.5 + 60.0, turns, rng, exits)
+
+
+def _urban_speed(rng: np.random.Generator) -> float:
+    return float(rng.uniform(10.0, 14.0))
+
+
+def _highway_speed(rng: np.random.Generator) -> float:
+    return float(rng.uniform(24.0, 31.0))
+
+
+def _lane_point(smap: SynthMap, lane: int, u: float) -> tuple[NDArrayF64, float]:
+    cl = smap.lane(lane).centerline
+    d = np.sqrt((np.diff(cl, axis=0) ** 2).sum(axis=1))
+    s = np.concatenate([[0.0], np.cumsum(d)])
+    k = int(np.clip(np.searchsorted(s, u) - 1, 0, len(d) - 1))
+    w = (u - s[k]) / max(d[k], 1e-9)
+    p = cl[k] + w * (cl[k + 1] - cl[k])
+    return p, math.atan2(cl[k + 1, 1] - cl[k, 1], cl[k + 1, 0] - cl[k, 0])
+
+
+def _incoming(smap: SynthMap, inter: int) -> dict[int, Link]:
+    """Links entering ``inter``, keyed by the arm they enter through."""
+    cache: dict[int, dict[int, Link]] | None = getattr(smap, "_incoming_cache", None)
+    if cache is None:
+        cache = {}
+        for link in smap.links:
+            cache.setdefault(link.end, {})[link.arm_end] = link
+        smap._incoming_cache = cache  # type: ignore[attr-defined]
+    return cache.get(inter, {})
+
+
+def _conn(inter: Intersection, link: Link, k: int, turn: TurnDirection) -> int:
+    return inter.connectors.get(link.lanes[k][-1], {}).get(turn, -1)
+
+
+# ---------------------------------------------------------------------------- designs
+def design_scene(smap: SynthMap, kind: InteractionKind, junction: bool, rng: np.random.Generator) -> Design | None:
+    """One random design of ``kind`` at a junction or not; None when this draw does not fit the map."""
+    if kind is InteractionKind.CUT_IN:
+        d = _cut_in_junction(smap, rng) if junction else _cut_in_road(smap, rng)
+    elif kind is InteractionKind.MERGE:
+        d = _junction_conflict(smap, rng, kind) if junction else _highway_merge(smap, rng, yielding=False)
+    elif kind is InteractionKind.YIELD:
+        d = _junction_conflict(smap, rng, kind) if junction else _highway_merge(smap, rng, yielding=True)
+    else:
+        d = _junction_conflict(smap, rng, kind)
+    if d is None:
+        return None
+    _add_background(smap, d, rng)
+    return d
+
+
+def _cut_in_road(smap: SynthMap, rng: np.random.Generator) -> Design | None:
+    """B, in the lane beside A and a little ahead, moves in front of A (a slow car blocks B's lane)."""
+    if rng.random() < 0.5:
+        cw = int(rng.integers(0, 2))
+        k_a = int(rng.integers(0, HIGHWAY_LANES))
+        k_b = k_a + int(rng.choice([-1, 1]))
+        if not 0 <= k_b < HIGHWAY_LANES:
+            k_b = k_a - (k_b - k_a)
+        total = smap.lengths_m[smap.highway[cw][0][0]] * len(smap.highway[cw][0])
+        x_a = float(rng.uniform(150.0, total - 450.0))
+        v_a = float(rng.uniform(20.0, 28.0))
+        v_des_a = v_a + float(rng.uniform(0.0, 3.0))
+
+        def pos(k: int, x: float) -> tuple[int, float]:
+            return _hw_pos(smap, cw, k, x)
+    else:
+        long_links = [link for link in smap.links if link.length_m > 150.0]
+        link = long_links[int(rng.integers(0, len(long_links)))]
+        k_a = int(rng.integers(0, 2))
+        k_b = 1 - k_a
+        x_a = float(rng.uniform(3.0, 12.0))
+        v_a = float(rng.uniform(8.0, 12.0))
+        v_des_a = v_a + float(rng.uniform(0.5, 2.5))
+
+        def pos(k: int, x: float) -> tuple[int, float]:
+            return _link_pos(smap, link, k, x)
+    specs = []
+    la, ua = pos(k_a, x_a)
+    a = _spec(rng, _route(smap, la, ua, v_des_a, [TurnDirection.NONE], rng), ua, v_a, v_des_a, False,
+              discretionary_lc=False, turns=[TurnDirection.NONE])
+    specs.append(a)
+    len_b, _ = _car(rng, False)
+    x_b = x_a + 0.5 * (a.length + len_b) + float(rng.uniform(3.0, 10.0))
+    v_b = v_a + float(rng.uniform(-0.5, 2.0))
+    lb, ub = pos(k_b, x_b)
+    side = 1 if k_a < k_b else -1  # lane k grows to the right
+    b = _spec(rng, _route(smap, lb, ub, v_b + 3, [TurnDirection.NONE], rng), ub, v_b, v_b + 3.0, False,
+              discretionary_lc=False, mandatory_side=side, mandatory_after_s=float(rng.uniform(0.4, 1.8)),
+              lc_ahead_of=0, b_safe=float(rng.uniform(3.0, 5.0)), lc_duration_s=float(rng.uniform(2.4, 3.4)),
+              turns=[TurnDirection.NONE])
+    specs.append(b)
+    x_slow = x_b + float(rng.uniform(25.0, 40.0))
+    v_slow = v_b * float(rng.uniform(0.45, 0.7))
+    ls, us = pos(k_b, x_slow)
+    specs.append(_spec(rng, _route(smap, ls, us, v_slow, [TurnDirection.NONE], rng), us, v_slow, v_slow, True,
+                       discretionary_lc=False, turns=[TurnDirection.NONE]))
+    return Design(InteractionKind.CUT_IN, False, specs, notes={"protect_m": x_slow - x_a + 10.0})
+
+
+def _cut_in_junction(smap: SynthMap, rng: np.random.Generator) -> Design | None:
+    """Before an intersection, B moves into A's lane ahead of A because it has to turn from there."""
+    link = smap.links[int(rng.integers(0, len(smap.links)))]
+    if link.length_m < 110.0:
+        return None
+    inter = smap.intersections[link.end]
+    k_a = int(rng.integers(0, 2))
+    turn_b = TurnDirection.LEFT if k_a == 0 else TurnDirection.RIGHT
+    if _conn(inter, link, k_a, turn_b) < 0:
+        return None
+    d_stop = float(rng.uniform(55.0, 80.0))
+    v_a = float(rng.uniform(8.0, 11.0))
+    x_a = link.length_m - d_stop
+    la, ua = _link_pos(smap, link, k_a, x_a)
+    turns_a = [TurnDirection.NONE if _conn(inter, link, k_a, TurnDirection.NONE) >= 0 else turn_b]
+    a = _spec(rng, _route(smap, la, ua, v_a + 2, turns_a, rng), ua, v_a, v_a + 2.0, False,
+              discretionary_lc=False, turns=turns_a)
+    len_b, _ = _car(rng, False)
+    x_b = x_a + 0.5 * (a.length + len_b) + float(rng.uniform(2.0, 8.0))
+    v_b = v_a + float(rng.uniform(-0.5, 1.5))
+    lb, ub = _link_pos(smap, link, 1 - k_a, x_b)
+    side = 1 if k_a == 0 else -1
+    b = _spec(rng, _route(smap, lb, ub, v_b + 2, [TurnDirection.NONE], rng), ub, v_b, v_b + 2.0, False,
+              discretionary_lc=False, mandatory_side=side, mandatory_after_s=float(rng.uniform(0.2, 1.2)),
+              lc_ahead_of=0, b_safe=float(rng.uniform(3.0, 5.0)), lc_duration_s=float(rng.uniform(2.2, 3.0)),
+              turns=[turn_b])
+    return Design(InteractionKind.CUT_IN, True, [a, b], notes={"protect_m": 40.0})
+
+
+def _highway_merge(smap: SynthMap, rng: np.random.Generator, yielding: bool) -> Design | None:
+    """B comes up the on-ramp and merges into A's (rightmost) lane, before or behind A (``yielding``: behind)."""
+    ramp = smap.ramps[int(rng.integers(0, len(smap.ramps)))]
+    ramp_len = sum(smap.lengths_m[lid] for lid in ramp.ramp_lanes)
+    # B: from the last part of the ramp to the start of the acceleration lane
+    d_b = float(rng.uniform(-5.0, 30.0))  # distance to the acceleration lane's start (negative: on it)
+    if d_b > 0:
+        x = ramp_len - d_b
+        lane_b, u_b = ramp.ramp_lanes[-1], 0.0
+        for lid in ramp.ramp_lanes:
+            if x < smap.lengths_m[lid]:
+                lane_b, u_b = lid, x
+                break
+            x -= smap.lengths_m[lid]
+    else:
+        lane_b, u_b = ramp.aux_lanes[0], -d_b
+    v_a = float(rng.uniform(22.0, 27.0))
+    v_b = float(rng.uniform(15.0, 20.0)) if not yielding else v_a - float(rng.uniform(2.0, 5.0))
+    v_des_b = float(rng.uniform(24.0, 28.0))
+    len_a, _ = _car(rng, False)
+    # A on the rightmost lane, timed to meet B at the acceleration lane
+    main0 = ramp.main_lanes[0]
+    seg_idx = smap.meta[main0].seg_index
+    seg_len = smap.lengths_m[main0]
+    if yielding:
+        behind = float(rng.uniform(3.0, 14.0)) + len_a
+        x_a = seg_idx * seg_len - d_b - behind
+    else:
+        x_a = seg_idx * seg_len - v_a * (d_b / v_b + float(rng.uniform(-1.2, 1.5)))
+    la, ua = _hw_pos(smap, ramp.carriageway, HIGHWAY_LANES - 1, x_a)
+    a = _spec(rng, _route(smap, la, ua, v_a + 2, [], rng), ua, v_a, v_a + float(rng.uniform(0.5, 3.0)), False,
+              discretionary_lc=False)
+    b_lanes = extend_lanes(smap, [lane_b], u_b + v_des_b * 6.5 + 60.0, [], rng)
+    b = _spec(rng, b_lanes, u_b, v_b, v_des_b, False, discretionary_lc=False,
+              b_safe=float(rng.uniform(2.5, 4.0)), lc_duration_s=float(rng.uniform(2.5, 3.5)),
+              yield_to=0 if yielding else -1, lc_behind_of=0 if yielding else -1)
+    kind = InteractionKind.YIELD if yielding else InteractionKind.MERGE
+    return Design(kind, False, [a, b], notes={"protect_m": 30.0})
+
+
+def _junction_conflict(smap: SynthMap, rng: np.random.Generator, kind: InteractionKind) -> Design | None:
+    """A goes straight through an intersection; B crosses, merges into or turns left across A's path."""
+    inter_idx = int(rng.integers(0, len(smap.intersections)))
+    inter = smap.intersections[inter_idx]
+    if len(inter.arms) < 3:
+        return None
+    incoming = _incoming(smap, inter_idx)
+    arms = sorted(incoming)
+    if kind is InteractionKind.YIELD:
+        arms = [a for a in arms if a % 2 == inter.major_axis] or arms
+    arm_a = arms[int(rng.integers(0, len(arms)))]
+    link_a = incoming[arm_a]
+    k_a = int(rng.integers(0, 2))
+    c_a = _conn(inter, link_a, k_a, TurnDirection.NONE)
+    if c_a < 0:
+        return None
+    rels = smap.relations(c_a)
+    options: list[tuple[Link, int, TurnDirection, int]] = []
+    for arm_b, link_b in sorted(incoming.items()):
+        if arm_b == arm_a:
+            continue
+        for k_b in range(2):
+            for turn, c_b in sorted(inter.connectors.get(link_b.lanes[k_b][-1], {}).items(), key=lambda t: t[0].value):
+                rel = rels.get(c_b)
+                if rel is None:
+                    continue
+                if kind is InteractionKind.LEFT_TURN:
+                    ok = turn is TurnDirection.LEFT and (arm_b - arm_a) % 4 == 2 and rel.kind == "cross"
+                elif kind is InteractionKind.MERGE:
+                    ok = rel.kind == "merge"
+                else:
+                    ok = rel.kind in ("cross", "merge") and not rel.a_yields
+                if ok:
+                    options.append((link_b, k_b, turn, c_b))
+    if not options:
+        return None
+    link_b, k_b, turn_b, c_b = options[int(rng.integers(0, len(options)))]
+    rel = rels[c_b]
+    v_a = float(rng.uniform(9.0, 13.0))
+    len_a, _ = _car(rng, False)
+    t_a = float(rng.uniform(1.8, 3.6))  # A's front reaches the conflict zone at about t_a
+    d_a = v_a * t_a + 0.5 * len_a  # centre distance to the zone start
+    x_a = link_a.length_m - (d_a - rel.a0)
+    if x_a < 2.0:
+        return None
+    la, ua = _link_pos(smap, link_a, k_a, x_a)
+    turns_a = [TurnDirection.NONE]
+    a = _spec(rng, _route(smap, la, ua, v_a + 1.5, turns_a, rng), ua, v_a, v_a + 1.5, False,
+              discretionary_lc=False, turns=turns_a)
+    if kind is InteractionKind.LEFT_TURN:
+        t_b = t_a - float(rng.uniform(-5.5, 1.0))
+    elif kind is InteractionKind.MERGE:
+        t_b = t_a - float(rng.uniform(-4.5, 1.0))
+    else:
+        t_b = t_a + float(rng.uniform(-1.5, 0.8))
+    v_b = float(rng.uniform(6.0, 10.0))
+    d_b_stop = float(np.clip(v_b * max(t_b, 0.3) - rel.b0, 4.0, link_b.length_m - 2.0))
+    lb, ub = _link_pos(smap, link_b, k_b, link_b.length_m - d_b_stop)
+    turns_b = [turn_b]
+    b = _spec(rng, _route(smap, lb, ub, v_b + 2, turns_b, rng), ub, v_b, v_b + 2.0, False,
+              discretionary_lc=False, turns=turns_b,
+              crit_gap_s=float(rng.uniform(4.5, 6.0) if kind is InteractionKind.YIELD else rng.uniform(3.8, 5.5)))
+    if c_a not in a.lanes or c_b not in b.lanes:
+        return None
+    sa = _arc_of(smap, a.lanes, c_a)
+    sb = _arc_of(smap, b.lanes, c_b)
+    return Design(kind, True, [a, b], conflict_a=(sa + rel.a0, sa + rel.a1), conflict_b=(sb + rel.b0, sb + rel.b1),
+                  b_connector=c_b, notes={"protect_m": 25.0})
+
+
+def _arc_of(smap: SynthMap, lanes: list[int], lane: int) -> float:
+    return float(sum(smap.lengths_m[lid] for lid in lanes[: lanes.index(lane)]))
+
+
+# ---------------------------------------------------------------------------- background
+_SPAWN_KINDS: Final = frozenset({LaneKind.STREET, LaneKind.HIGHWAY, LaneKind.RAMP, LaneKind.AUX})
+
+
+def _add_background(smap: SynthMap, design: Design, rng: np.random.Generator) -> None:
+    """Random traffic on the lanes around A and B, spaced so nobody starts inside another's gap."""
+    specs = design.specs
+    poses = []
+    for sp in specs:
+        p, h = _lane_point(smap, sp.lanes[0], sp.s0)
+        poses.append((p, h, sp.v0, sp.length))
+    protect = []
+    for sp in specs[:2]:
+        lanes = sp.lanes
+        acc = -sp.s0
+        for lid in lanes:
+            length = smap.lengths_m[lid]
+            for u in np.arange(0.0, length, 4.0):
+                if -12.0 <= acc + u <= design.notes.get("protect_m", 30.0):
+                    protect.append(_lane_point(smap, lid, float(u))[0])
+            acc += length
+    protect_xy = np.asarray(protect) if protect else np.zeros((0, 2))
+    center = 0.5 * (poses[0][0] + poses[1][0])
+    near = [c for c in smap.graph.lanes_near(center, 110.0) if smap.meta[c.lane_id].kind in _SPAWN_KINDS]
+    if not near:
+        return
+    highway = smap.meta[specs[0].lanes[0]].kind is LaneKind.HIGHWAY
+    target = int(rng.integers(4, 15))
+    for _ in range(target * 4):
+        if len(specs) >= 2 + target + (len(specs) > 2):
+            break
+        cand = near[int(rng.integers(0, len(near)))]
+        lane = cand.lane_id
+        u = float(rng.uniform(0.0, smap.lengths_m[lane]))
+        p, h = _lane_point(smap, lane, u)
+        if np.hypot(*(p - center)) > 100.0:
+            continue
+        if protect_xy.size and (np.hypot(*(protect_xy - p).T) < 7.0).any():
+            continue
+        v_des = _highway_speed(rng) if highway else _urban_speed(rng)
+        if smap.meta[lane].kind is LaneKind.RAMP:
+            v_des = min(v_des, 22.0)
+        v0 = v_des * float(rng.uniform(0.65, 1.0))
+        length, _ = _car(rng, True)
+        t_dir = np.array([math.cos(h), math.sin(h)])
+        ok = True
+        for q, hq, vq, lq in poses:
+            rel = q - p
+            lon, lat = float(rel @ t_dir), float(rel[0] * -t_dir[1] + rel[1] * t_dir[0])
+            if abs(lat) < 2.8 and math.cos(hq - h) > 0.5:
+                need = 0.5 * (length + lq) + 3.0 + 1.1 * (v0 if lon > 0 else vq)
+                if abs(lon) < need:
+                    ok = False
+                    break
+            elif np.hypot(*rel) < 0.5 * (length + lq) + 2.0:
+                ok = False
+                break
+        if not ok:
+            continue
+        turns = [TurnDirection.NONE if r < 0.6 else (TurnDirection.LEFT if r < 0.8 else TurnDirection.RIGHT)
+                 for r in rng.random(3)]
+        exits = bool(rng.random() < 0.2)
+        lanes = _route(smap, lane, u, v_des, turns, rng, exits)
+        sp = _spec(rng, lanes, u, v0, v_des, True, turns=turns, take_exits=exits)
+        sp.length = length
+        specs.append(sp)
+        poses.append((p, h, v0, length))
+
+
+# ---------------------------------------------------------------------------- checks
+def is_junction(smap: SynthMap, result: SimResult) -> bool:
+    """A or B on an intersection lane, or on the segment before a stop line, at some step."""
+    lanes = np.unique(result.lane[:2])
+    return any(smap.meta[int(lid)].intersection >= 0 for lid in lanes)
+
+
+def _same_lane(smap: SynthMap, la: int, lb: int) -> bool:
+    if la == lb:
+        return True
+    ma, mb = smap.meta[la], smap.meta[lb]
+    return (ma.kind is mb.kind and ma.kind in (LaneKind.STREET, LaneKind.HIGHWAY) and ma.road == mb.road
+            and ma.lane_index == mb.lane_index)
+
+
+def _lateral_to_lane(smap: SynthMap, xy: NDArrayF64, lane: int) -> float:
+    cl = smap.lane(lane).centerline
+    a, b = cl[:-1], cl[1:]
+    ab = b - a
+    t = np.clip(((xy - a) * ab).sum(1) / np.maximum((ab * ab).sum(1), 1e-12), 0.0, 1.0)
+    return float(np.sqrt(((a + t[:, None] * ab - xy) ** 2).sum(1)).min())
+
+
+def interaction_ok(smap: SynthMap, design: Design, result: SimResult) -> bool:
+    """Did the designed interaction happen? (The same criteria as the tests.)"""
+    kind = design.kind
+    lane_a_end = int(result.lane[0, -1])
+    lane_b_end = int(result.lane[1, -1])
+    heading_a = result.heading[0, -1]
+    ahead = float((result.xy[1, -1] - result.xy[0, -1]) @ np.array([math.cos(heading_a), math.sin(heading_a)]))
+    if kind is InteractionKind.CUT_IN:
+        step = int(result.lc_start_step[1])
+        if step < 0 or not _same_lane(smap, lane_a_end, lane_b_end) or ahead <= 0:
+            return False
+        if _lateral_to_lane(smap, result.xy[1, -1], lane_a_end) > 1.5:
+            return False
+        return bool(result.accel[0, step:].min() < -0.3)
+    if not design.junction:  # highway merge / yield
+        start_kind = smap.meta[int(result.lane[1, 0])].kind
+        end_kind = smap.meta[lane_b_end].kind
+        if start_kind not in (LaneKind.RAMP, LaneKind.AUX) or end_kind is not LaneKind.HIGHWAY:
+            return False
+        if _lateral_to_lane(smap, result.xy[1, -1], lane_b_end) > 1.5:
+            return False
+        if kind is InteractionKind.YIELD:
+            return ahead < 0 and bool(result.accel[1].min() < -0.3)
+        step = max(int(result.lc_start_step[1]), 0)
+        return bool(np.hypot(*(result.xy[0, step] - result.xy[1, step])) < 40.0)
+    if design.conflict_a is None or design.conflict_b is None:
+        return False
+    a_done = first_step(result.s[0] - 0.5 * design.specs[0].length > design.conflict_a[1])
+    b_in = first_step(result.s[1] + 0.5 * design.specs[1].length > design.conflict_b[0])
+    if kind is InteractionKind.YIELD:
+        slowed = result.speed[1].min() < 0.8 * result.speed[1, 0] or result.accel[1].min() < -1.0
+        return a_done >= 0 and (b_in < 0 or b_in > a_done) and bool(slowed)
+    entered = bool((result.lane[1] == design.b_connector).any())
+    if kind is InteractionKind.LEFT_TURN:
+        return entered and (a_done >= 0 or b_in >= 0)
+    # junction merge: B ends on A's lane, both having passed the merge
+    return entered and lane_b_end in design.specs[0].lanes and (a_done >= 0 or b_in >= 0)
+
+
+def first_step(mask: np.ndarray) -> int:
+    idx = np.flatnonzero(mask)
+    return int(idx[0]) if idx.size else -1
