@@ -101,7 +101,8 @@ def generate(out: Path, num_scenes: int, seed: int = 0) -> tuple[Path, Path, int
             for j, (kind, xy, valid) in enumerate(tracks):
                 if valid[step]:
                     x, y = xy[step] + rng.normal(0.0, 0.03, 2)
-                    lines.append(f"{t0 + step * DT_S:.6f},00000000-0000-0000-0000-{j:012d},{kind},{x:.4f},{y:.4f},{CITY}")
+                    track_id = f"00000000-0000-0000-0000-{j:012d}"
+                    lines.append(f"{t0 + step * DT_S:.6f},{track_id},{kind},{x:.4f},{y:.4f},{CITY}")
         (data / f"{k:07d}.csv").write_text("\n".join(lines) + "\n")
     return data, maps, len(graph)
 

@@ -70,22 +70,18 @@ def _spec(
     length, width = _car(rng, background)
     if length > 7.0:
         v_des = min(v_des, 0.85 * v_des + 1.0)
-    return VehicleSpec(
-        lanes=lanes,
-        s0=s0,
-        v0=v0,
-        v_des=v_des,
-        length=length,
-        width=width,
-        headway_s=float(rng.uniform(1.0, 1.8)),
-        a_max=float(rng.uniform(1.2, 2.0)),
-        b_comf=float(rng.uniform(1.7, 2.5)),
-        s_min=float(rng.uniform(1.8, 2.8)),
-        crit_gap_s=float(rng.uniform(4.0, 6.0)),
-        politeness=float(rng.uniform(0.1, 0.5)),
-        lc_duration_s=float(rng.uniform(3.0, 4.5)),
-        **kw,  # type: ignore[arg-type]
-    )
+    params: dict[str, object] = {
+        "headway_s": float(rng.uniform(1.0, 1.8)),
+        "a_max": float(rng.uniform(1.2, 2.0)),
+        "b_comf": float(rng.uniform(1.7, 2.5)),
+        "s_min": float(rng.uniform(1.8, 2.8)),
+        "crit_gap_s": float(rng.uniform(4.0, 6.0)),
+        "politeness": float(rng.uniform(0.1, 0.5)),
+        "lc_duration_s": float(rng.uniform(3.0, 4.5)),
+    }
+    params.update(kw)
+    return VehicleSpec(lanes=lanes, s0=s0, v0=v0, v_des=v_des, length=length, width=width,
+                       **params)  # type: ignore[arg-type]
 
 
 def _link_pos(smap: SynthMap, link: Link, k: int, x: float) -> tuple[int, float]:
@@ -193,17 +189,17 @@ def _cut_in_road(smap: SynthMap, rng: np.random.Generator) -> Design | None:
               discretionary_lc=False, turns=[TurnDirection.NONE])
     specs.append(a)
     len_b, _ = _car(rng, False)
-    x_b = x_a + 0.5 * (a.length + len_b) + float(rng.uniform(3.0, 10.0))
-    v_b = v_a + float(rng.uniform(-0.5, 2.0))
+    x_b = x_a + 0.5 * (a.length + len_b) + v_a * float(rng.uniform(0.45, 1.0))
+    v_b = v_a + float(rng.uniform(1.5, 3.5))
     lb, ub = pos(k_b, x_b)
     side = 1 if k_a < k_b else -1  # lane k grows to the right
     b = _spec(rng, _route(smap, lb, ub, v_b + 3, [TurnDirection.NONE], rng), ub, v_b, v_b + 3.0, False,
-              discretionary_lc=False, mandatory_side=side, mandatory_after_s=float(rng.uniform(0.4, 1.8)),
-              lc_ahead_of=0, b_safe=float(rng.uniform(3.0, 5.0)), lc_duration_s=float(rng.uniform(2.4, 3.4)),
+              discretionary_lc=False, mandatory_side=side, mandatory_after_s=float(rng.uniform(0.3, 1.4)),
+              lc_ahead_of=0, b_safe=float(rng.uniform(3.5, 5.5)), lc_duration_s=float(rng.uniform(2.4, 3.4)),
               turns=[TurnDirection.NONE])
     specs.append(b)
-    x_slow = x_b + float(rng.uniform(25.0, 40.0))
-    v_slow = v_b * float(rng.uniform(0.45, 0.7))
+    x_slow = x_b + v_b * float(rng.uniform(2.2, 3.2))
+    v_slow = v_b * float(rng.uniform(0.7, 0.85))
     ls, us = pos(k_b, x_slow)
     specs.append(_spec(rng, _route(smap, ls, us, v_slow, [TurnDirection.NONE], rng), us, v_slow, v_slow, True,
                        discretionary_lc=False, turns=[TurnDirection.NONE]))
@@ -228,13 +224,13 @@ def _cut_in_junction(smap: SynthMap, rng: np.random.Generator) -> Design | None:
     a = _spec(rng, _route(smap, la, ua, v_a + 2, turns_a, rng), ua, v_a, v_a + 2.0, False,
               discretionary_lc=False, turns=turns_a)
     len_b, _ = _car(rng, False)
-    x_b = x_a + 0.5 * (a.length + len_b) + float(rng.uniform(2.0, 8.0))
-    v_b = v_a + float(rng.uniform(-0.5, 1.5))
+    x_b = x_a + 0.5 * (a.length + len_b) + float(rng.uniform(4.0, 10.0))
+    v_b = v_a + float(rng.uniform(1.0, 3.0))
     lb, ub = _link_pos(smap, link, 1 - k_a, x_b)
     side = 1 if k_a == 0 else -1
     b = _spec(rng, _route(smap, lb, ub, v_b + 2, [TurnDirection.NONE], rng), ub, v_b, v_b + 2.0, False,
               discretionary_lc=False, mandatory_side=side, mandatory_after_s=float(rng.uniform(0.2, 1.2)),
-              lc_ahead_of=0, b_safe=float(rng.uniform(3.0, 5.0)), lc_duration_s=float(rng.uniform(2.2, 3.0)),
+              lc_ahead_of=0, b_safe=float(rng.uniform(3.5, 5.5)), lc_duration_s=float(rng.uniform(2.2, 3.0)),
               turns=[turn_b])
     return Design(InteractionKind.CUT_IN, True, [a, b], notes={"protect_m": 40.0})
 
@@ -256,7 +252,7 @@ def _highway_merge(smap: SynthMap, rng: np.random.Generator, yielding: bool) -> 
     else:
         lane_b, u_b = ramp.aux_lanes[0], -d_b
     v_a = float(rng.uniform(22.0, 27.0))
-    v_b = float(rng.uniform(15.0, 20.0)) if not yielding else v_a - float(rng.uniform(2.0, 5.0))
+    v_b = float(rng.uniform(15.0, 20.0)) if not yielding else v_a - float(rng.uniform(0.5, 3.0))
     v_des_b = float(rng.uniform(24.0, 28.0))
     len_a, _ = _car(rng, False)
     # A on the rightmost lane, timed to meet B at the acceleration lane
@@ -264,7 +260,7 @@ def _highway_merge(smap: SynthMap, rng: np.random.Generator, yielding: bool) -> 
     seg_idx = smap.meta[main0].seg_index
     seg_len = smap.lengths_m[main0]
     if yielding:
-        behind = float(rng.uniform(3.0, 14.0)) + len_a
+        behind = float(rng.uniform(-8.0, 3.0))
         x_a = seg_idx * seg_len - d_b - behind
     else:
         x_a = seg_idx * seg_len - v_a * (d_b / v_b + float(rng.uniform(-1.2, 1.5)))
@@ -380,9 +376,9 @@ def _add_background(smap: SynthMap, design: Design, rng: np.random.Generator) ->
     if not near:
         return
     highway = smap.meta[specs[0].lanes[0]].kind is LaneKind.HIGHWAY
-    target = int(rng.integers(4, 15))
+    target = len(specs) + int(rng.integers(4, 15))
     for _ in range(target * 4):
-        if len(specs) >= 2 + target + (len(specs) > 2):
+        if len(specs) >= target:
             break
         cand = near[int(rng.integers(0, len(near)))]
         lane = cand.lane_id
@@ -456,7 +452,7 @@ def interaction_ok(smap: SynthMap, design: Design, result: SimResult) -> bool:
         step = int(result.lc_start_step[1])
         if step < 0 or not _same_lane(smap, lane_a_end, lane_b_end) or ahead <= 0:
             return False
-        if _lateral_to_lane(smap, result.xy[1, -1], lane_a_end) > 1.5:
+        if _lateral_to_lane(smap, result.xy[1, -1], lane_b_end) > 1.5:
             return False
         return bool(result.accel[0, step:].min() < -0.3)
     if not design.junction:  # highway merge / yield

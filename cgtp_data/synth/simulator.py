@@ -366,7 +366,7 @@ class Simulation:
             lon = self.s[j] + (pi - pj)
             gap = lon - self.s[i] - 0.5 * (self.length[i] + self.length[j])
             if gap < 2.0:
-                cap[i] = max(self.v[j] - 2.5, 3.0)
+                cap[i] = max(self.v[j] - 4.0, 3.0)
                 continue
             v = self.v[i]
             s_star = self.s0[i] + max(0.0, v * self.T[i] + v * (v - self.v[j]) / self.sqrt_ab2[i])

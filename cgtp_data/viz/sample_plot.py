@@ -286,7 +286,7 @@ def plot_sample(row: Mapping[str, Any], dims: StoreDims, out: Path | str,
         fig.suptitle(f"sample {sample_id}" + (f"\n{', '.join(extra)}" if extra else ""), fontsize=12)
         fig.legend(handles=_legend_handles(predictions is not None), loc="lower center",
                    ncol=6 if predictions is not None else 5, fontsize=9, frameon=False)
-        fig.subplots_adjust(left=0.05, right=0.98, top=0.88, bottom=0.17, wspace=0.18)
+        fig.subplots_adjust(left=0.05, right=0.98, top=0.86, bottom=0.17, wspace=0.18)
         out = Path(out)
         out.parent.mkdir(parents=True, exist_ok=True)
         fig.savefig(out, dpi=dpi)

@@ -120,6 +120,12 @@ class GoalSet:
     valid: torch.Tensor
 
 
+def _extent(used: torch.Tensor) -> int:
+    """1 + the last True index of a 1-D bool tensor (at least 1)."""
+    idx = torch.nonzero(used)
+    return int(idx[-1, 0]) + 1 if idx.numel() else 1
+
+
 def masked_log_softmax(logits: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
     """log-softmax over the last axis restricted to ``valid`` (float32)."""
     return torch.log_softmax(logits.float().masked_fill(~valid, NEG_LOGIT), dim=-1)
@@ -149,17 +155,39 @@ class CGPNet(nn.Module):
                  query_xy: torch.Tensor | None = None) -> torch.Tensor:
         """log pi over candidates.
 
+        The head runs only on the block of lanes and along-lane positions that holds a valid
+        candidate somewhere in the batch (trailing padding is skipped); candidates outside it are
+        invalid everywhere and get the same masked log-probability as inside, so the result is exact.
+
         Args:
             head: a seg head. goal_xy (N, K, 2); goal_valid (N, K). query_xy: (N, Q, 2) or None.
 
         Returns:
             (N, K) without a query, (N, Q, K) with one; float32.
         """
-        pre = head.candidate_term(enc, goal_xy)
+        n, k = goal_valid.shape
+        p = enc.lane_node_feature.shape[1]
+        g = k // p
+        valid_pg = goal_valid.view(n, p, g)
+        lanes_used = _extent(valid_pg.any(dim=2).any(dim=0))
+        goals_used = _extent(valid_pg.any(dim=1).any(dim=0))
+        sub = SceneEncoding(enc.history_feature, enc.lane_node_feature[:, :lanes_used], enc.lane_feature[:, :lanes_used],
+                            enc.goal_node_index[:goals_used])
+        sub_xy = goal_xy.view(n, p, g, 2)[:, :lanes_used, :goals_used].reshape(n, -1, 2)
+        sub_valid = valid_pg[:, :lanes_used, :goals_used].reshape(n, -1)
+        pre = head.candidate_term(sub, sub_xy)
         if query_xy is None:
-            return masked_log_softmax(head.finish(pre)[..., 0], goal_valid)
-        pre = pre[:, None] + head.query_term(query_xy)[:, :, None, :]
-        return masked_log_softmax(head.finish(pre)[..., 0], goal_valid[:, None, :])
+            sub_lp = masked_log_softmax(head.finish(pre)[..., 0], sub_valid)
+        else:
+            pre = pre[:, None] + head.query_term(query_xy)[:, :, None, :]
+            sub_lp = masked_log_softmax(head.finish(pre)[..., 0], sub_valid[:, None, :])
+        if lanes_used == p and goals_used == g:
+            return sub_lp
+        lead = sub_lp.shape[:-1]
+        full = sub_lp.new_full((*lead, p, g), NEG_LOGIT)
+        full[..., :lanes_used, :goals_used] = sub_lp.view(*lead, lanes_used, goals_used)
+        # Invalid candidates inside the block hold NEG_LOGIT - logsumexp; outside it NEG_LOGIT: both ~ -1e9.
+        return full.view(*lead, k)
 
     def offsets(self, head: GoalHead, enc: SceneEncoding, goal_xy: torch.Tensor, index: torch.Tensor,
                 query_xy: torch.Tensor | None = None) -> torch.Tensor:

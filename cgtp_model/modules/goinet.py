@@ -49,6 +49,12 @@ def max_over_others(h: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
     return other.masked_fill(other == neg, 0.0)
 
 
+def _extent(used: torch.Tensor) -> int:
+    """1 + the last True index of a 1-D bool tensor (at least 1)."""
+    idx = torch.nonzero(used)
+    return int(idx[-1, 0]) + 1 if idx.numel() else 1
+
+
 class LocalGraphLayer(nn.Module):
     """One local-graph layer: ``[h_l(v), max_{v' != v} h_l(v')]`` (width 2 * ``half``)."""
 
@@ -151,7 +157,18 @@ class GoINet(nn.Module):
             lane_vectors: (N, P, G1, F_L) float32, own frame; lane_vectors_valid (N, P, G1) bool.
         """
         _, agent_local = self.agent_graph(agent_vectors, agent_vectors_valid)
-        lane_nodes, lane_local = self.lane_graph(lane_vectors, lane_vectors_valid)
+        # Lane slots / tail nodes invalid in the whole batch give zeros: run the graph on the used block only.
+        n, p, g1 = lane_vectors_valid.shape
+        p_used = _extent(lane_vectors_valid.any(dim=2).any(dim=0))
+        g_used = _extent(lane_vectors_valid.any(dim=1).any(dim=0))
+        sub_nodes, sub_local = self.lane_graph(lane_vectors[:, :p_used, :g_used], lane_vectors_valid[:, :p_used, :g_used])
+        if p_used == p and g_used == g1:
+            lane_nodes, lane_local = sub_nodes, sub_local
+        else:
+            lane_nodes = sub_nodes.new_zeros(n, p, g1, sub_nodes.shape[-1])
+            lane_nodes[:, :p_used, :g_used] = sub_nodes
+            lane_local = sub_local.new_zeros(n, p, sub_local.shape[-1])
+            lane_local[:, :p_used] = sub_local
         local = torch.cat([agent_local, lane_local], dim=1)
         poly_valid = torch.cat([agent_vectors_valid.any(-1), lane_vectors_valid.any(-1)], dim=1)
         poly_valid = poly_valid.clone()

@@ -2,7 +2,7 @@
 
 Seven samples at the default dims (T_obs 20, T_fut 30, O 14, P 6, G 200): pairs on a two-lane straight
 road, on a fork (two future lanes), near a dead end (masked candidates), with no map (the virtual-lane
-fallback) and one test-split pair without labels. Shards of 3 rows in row groups of 2 (so 3 shards, 4 row
+fallback) and one test-split pair without labels. Shards of 3 rows in row groups of 2 (so 3 shards, 5 row
 groups), plus an error table of three rows in two reasons, and a manifest as the pipeline writes it.
 """
 

@@ -1,0 +1,226 @@
+"""Generate synthetic scenes: per-scene pure function, and the parallel run that writes a folder.
+
+Determinism: scene ``i`` of a run with seed ``S`` draws everything from
+``SeedSequence(S, spawn_key=(i,))`` (its *scene seed*), and attempt ``a`` of that scene from
+``default_rng([scene_seed, a])``. Nothing depends on the worker that runs it, so the output is
+byte-identical for every ``-j``.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import shutil
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Final
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+from joblib import Parallel, delayed
+
+from cgtp_data.datasets.synthetic.sidecar import (
+    DATA_DIR,
+    MAP_DIR,
+    SIDECAR_NAME,
+    SIDECAR_SCHEMA,
+    SYNTH_CITY,
+    SYNTH_MAP_FILE,
+)
+from cgtp_data.errors import ConfigError, SceneError
+from cgtp_data.synth.config import NUM_STEPS, SynthConfig, SynthSummary
+from cgtp_data.synth.map_writer import write_map_xml
+from cgtp_data.synth.observe import boxes_overlap, csv_text, observe, timestamps, track_ids, write_atomic
+from cgtp_data.synth.road_network import MapSize, SynthMap, cached_map
+from cgtp_data.synth.scenarios import JUNCTION_ONLY, Design, InteractionKind, design_scene, interaction_ok, is_junction
+from cgtp_data.synth.simulator import SimResult, Simulation
+
+log = logging.getLogger(__name__)
+
+MAX_ATTEMPTS: Final = 40
+CHUNK: Final = 64
+
+
+@dataclass(frozen=True)
+class SceneOutput:
+    """One generated scene: its CSV text and sidecar row (dict in ``SIDECAR_SCHEMA`` order)."""
+
+    scene_id: str
+    csv: str
+    row: dict[str, object]
+    attempts: int
+    design: Design
+    result: SimResult
+
+
+def scene_seed(seed: int, index: int) -> int:
+    """The 63-bit seed of scene ``index`` of a run with ``seed``."""
+    state = np.random.SeedSequence(seed, spawn_key=(index,)).generate_state(2, np.uint32)
+    return int(((int(state[0]) << 32) | int(state[1])) & ((1 << 63) - 1))
+
+
+def draw_kind(rng: np.random.Generator, kinds: tuple[InteractionKind, ...], junction_ratio: float
+              ) -> tuple[InteractionKind, bool]:
+    """Junction flag first (so the ratio holds for ``mixed``), then a kind that exists there."""
+    junction = bool(rng.random() < junction_ratio)
+    allowed = [k for k in kinds if junction or k not in JUNCTION_ONLY] or list(kinds)
+    kind = allowed[int(rng.integers(0, len(allowed)))]
+    return kind, junction or kind in JUNCTION_ONLY
+
+
+def generate_scene(
+    smap: SynthMap, scene_id: str, seed: int, kinds: tuple[InteractionKind, ...], junction_ratio: float
+) -> SceneOutput:
+    """Design, simulate, verify and render one scene (pure: same arguments, same output).
+
+    Raises:
+        SceneError: no design passed its checks in ``MAX_ATTEMPTS`` attempts.
+    """
+    kind, junction = draw_kind(np.random.default_rng([seed, 1 << 20]), kinds, junction_ratio)
+    fallback: tuple[Design, SimResult, int] | None = None
+    for attempt in range(MAX_ATTEMPTS):
+        rng = np.random.default_rng([seed, attempt])
+        design = design_scene(smap, kind, junction, rng)
+        if design is None:
+            continue
+        result = Simulation(smap, design.specs, rng).run(NUM_STEPS)
+        if is_junction(smap, result) != junction or not interaction_ok(smap, design, result):
+            continue
+        length = np.array([s.length for s in design.specs])
+        width = np.array([s.width for s in design.specs])
+        if boxes_overlap(result.xy, result.heading, length, width).any():
+            fallback = fallback or (design, result, attempt)
+            continue
+        return _render(scene_id, seed, design, result, rng, attempt + 1, near_miss=False)
+    if fallback is not None:
+        design, result, attempt = fallback
+        return _render(scene_id, seed, design, result, np.random.default_rng([seed, attempt]), MAX_ATTEMPTS,
+                       near_miss=True)
+    raise SceneError(
+        f"scene {scene_id} (seed {seed}): no {kind.value} design passed its checks in {MAX_ATTEMPTS} attempts"
+    )
+
+
+def _render(scene_id: str, seed: int, design: Design, result: SimResult, rng: np.random.Generator, attempts: int,
+            near_miss: bool) -> SceneOutput:
+    n = len(design.specs)
+    noisy, detected = observe(result.xy, rng, av=1, always=(0, 1))
+    ids = track_ids(n, rng, av=1)
+    types = ["AGENT", "AV"] + ["OTHERS"] * (n - 2)
+    ts = timestamps(NUM_STEPS, rng)
+    text = csv_text(ts, ids, types, noisy, detected, SYNTH_CITY)
+    a, b = design.specs[0], design.specs[1]
+    row: dict[str, object] = {
+        "scene_id": scene_id,
+        "interaction": design.kind.value,
+        "is_junction": design.junction,
+        "near_miss": near_miss,
+        "agent_length_m": round(a.length, 3),
+        "agent_width_m": round(a.width, 3),
+        "av_length_m": round(b.length, 3),
+        "av_width_m": round(b.width, 3),
+        "seed": seed,
+    }
+    return SceneOutput(scene_id, text, row, attempts, design, result)
+
+
+def _chunk(
+    map_size: MapSize, seed: int, first_id: int, indices: list[int], kinds: tuple[InteractionKind, ...],
+    junction_ratio: float, data_dir: str,
+) -> list[tuple[int, dict[str, object] | None, int, str]]:
+    """Worker: generate and write the scenes ``indices``; returns (index, row or None, attempts, error)."""
+    smap = cached_map(map_size)
+    out: list[tuple[int, dict[str, object] | None, int, str]] = []
+    for i in indices:
+        sid = str(first_id + i)
+        try:
+            scene = generate_scene(smap, sid, scene_seed(seed, i), kinds, junction_ratio)
+        except SceneError as err:
+            out.append((i, None, 0, str(err)))
+            continue
+        write_atomic(Path(data_dir) / f"{sid}.csv", scene.csv)
+        out.append((i, scene.row, scene.attempts, ""))
+    return out
+
+
+def _prepare_out(cfg: SynthConfig) -> None:
+    out = cfg.out_dir
+    if out.exists() and not out.is_dir():
+        raise ConfigError(f"--out {out} exists and is not a folder")
+    if out.is_dir() and any(out.iterdir()):
+        ours = {DATA_DIR, MAP_DIR, SIDECAR_NAME}
+        if not cfg.overwrite:
+            raise ConfigError(f"--out {out} is not empty; pass --overwrite to replace its generated scenes")
+        foreign = sorted(p.name for p in out.iterdir() if p.name not in ours)
+        if foreign:
+            raise ConfigError(f"--out {out} holds files cgtp-synth did not write ({', '.join(foreign[:5])}); "
+                              "refusing to overwrite it")
+        shutil.rmtree(out / DATA_DIR, ignore_errors=True)
+        shutil.rmtree(out / MAP_DIR, ignore_errors=True)
+        (out / SIDECAR_NAME).unlink(missing_ok=True)
+    (out / DATA_DIR).mkdir(parents=True, exist_ok=True)
+    (out / MAP_DIR).mkdir(parents=True, exist_ok=True)
+
+
+def generate(cfg: SynthConfig) -> SynthSummary:
+    """Write a map, ``cfg.num_scenes`` scene CSVs and the sidecar table into ``cfg.out_dir``.
+
+    Raises:
+        ConfigError: bad configuration or an output folder that cannot be used.
+    """
+    cfg.validate()
+    t0 = time.perf_counter()
+    _prepare_out(cfg)
+    smap = cached_map(cfg.map_size)
+    write_map_xml(smap.graph, cfg.out_dir / MAP_DIR / SYNTH_MAP_FILE)
+    kinds = cfg.kind.kinds()
+    ratio = cfg.effective_junction_ratio
+    indices = list(range(cfg.num_scenes))
+    chunk = max(1, min(CHUNK, -(-cfg.num_scenes // (4 * cfg.jobs))))
+    batches = [indices[i:i + chunk] for i in range(0, len(indices), chunk)]
+    data_dir = str(cfg.out_dir / DATA_DIR)
+    tasks = (delayed(_chunk)(cfg.map_size, cfg.seed, cfg.first_scene_id, b, kinds, ratio, data_dir) for b in batches)
+    results: list[tuple[int, dict[str, object] | None, int, str]] = []
+    bar = None
+    if cfg.progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=cfg.num_scenes, unit="scene", desc="cgtp-synth")
+    if cfg.jobs == 1:
+        for task in tasks:
+            fn, args, kwargs = task
+            part = fn(*args, **kwargs)
+            results.extend(part)
+            if bar is not None:
+                bar.update(len(part))
+    else:
+        for part in Parallel(n_jobs=cfg.jobs, return_as="generator")(tasks):
+            results.extend(part)
+            if bar is not None:
+                bar.update(len(part))
+    if bar is not None:
+        bar.close()
+    results.sort(key=lambda r: r[0])
+    rows = [r[1] for r in results if r[1] is not None]
+    table = pa.Table.from_pylist(rows, schema=SIDECAR_SCHEMA)
+    sidecar = cfg.out_dir / SIDECAR_NAME
+    tmp = sidecar.with_name(sidecar.name + ".tmp")
+    pq.write_table(table, tmp, compression="zstd")
+    os.replace(tmp, sidecar)
+    summary = SynthSummary(out_dir=cfg.out_dir, jobs=cfg.jobs, map_segments=len(smap.graph))
+    summary.num_scenes = len(rows)
+    summary.failed = [(str(cfg.first_scene_id + i), why) for i, row, _, why in results if row is None]
+    for _, row, attempts, _ in results:
+        summary.attempts += attempts
+        if row is None:
+            continue
+        kind = str(row["interaction"])
+        summary.by_kind[kind] = summary.by_kind.get(kind, 0) + 1
+        summary.junction += int(bool(row["is_junction"]))
+        summary.near_miss += int(bool(row["near_miss"]))
+    summary.elapsed_s = time.perf_counter() - t0
+    for sid, why in summary.failed:
+        log.warning("scene %s not generated: %s", sid, why)
+    return summary

@@ -1,0 +1,187 @@
+"""Render a scene as a PNG: lanes, every track, A and B highlighted (observed solid, future dashed).
+
+``plot_scene_dir`` reads a ``cgtp-synth`` output folder (the CSV with pandas, the XML map with
+defusedxml), so it shows exactly what was written. ``draw_scene`` is the reusable core: it takes
+lane polylines and tracks as arrays and can serve any dataset's scene.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from cgtp_data.datasets.synthetic.sidecar import DATA_DIR, MAP_DIR, SIDECAR_NAME, SYNTH_MAP_FILE
+from cgtp_data.errors import MapFormatError, MissingMapError, RawDataError
+from cgtp_data.types import NDArrayF64
+
+
+@dataclass(frozen=True)
+class PlotTrack:
+    """A track to draw: ``xy`` (T, 2) world metres with NaN where absent; ``role`` AGENT / AV / OTHERS."""
+
+    track_id: str
+    role: str
+    xy: NDArrayF64
+
+
+@dataclass(frozen=True)
+class PlotLane:
+    """A lane centreline (N, 2) world metres, and whether it is an intersection connector."""
+
+    centerline: NDArrayF64
+    is_intersection: bool = False
+
+
+_ROLE_STYLE = {"AGENT": ("#d62728", "A (AGENT)"), "AV": ("#1f77b4", "B (AV)")}
+
+
+def draw_scene(
+    ax: object,
+    lanes: Sequence[PlotLane],
+    tracks: Sequence[PlotTrack],
+    t_obs: int,
+    title: str = "",
+    boxes: dict[str, tuple[float, float]] | None = None,
+    margin_m: float = 25.0,
+) -> None:
+    """Draw onto a matplotlib ``Axes``: lanes in grey, others in dark grey, A red, B blue.
+
+    The view spans all of A's and B's points plus ``margin_m``; ``boxes`` (track id -> (length,
+    width) in metres) draws A's and B's boxes at the last observed step.
+    """
+    from matplotlib.patches import Polygon
+
+    focus = [t.xy[np.isfinite(t.xy[:, 0])] for t in tracks if t.role in _ROLE_STYLE]
+    pts = np.concatenate(focus) if focus else np.concatenate([t.xy[np.isfinite(t.xy[:, 0])] for t in tracks])
+    lo, hi = pts.min(axis=0) - margin_m, pts.max(axis=0) + margin_m
+    span = float(max(hi - lo))
+    mid = (lo + hi) / 2.0
+    lo, hi = mid - span / 2.0, mid + span / 2.0
+    for lane in lanes:
+        cl = lane.centerline
+        if (cl.max(axis=0) < lo).any() or (cl.min(axis=0) > hi).any():
+            continue
+        ax.plot(cl[:, 0], cl[:, 1], color="#b0b0b0" if not lane.is_intersection else "#d9c27a",  # type: ignore[attr-defined]
+                lw=0.8, zorder=1)
+        if len(cl) >= 2:
+            d = cl[-1] - cl[-2]
+            ax.annotate("", xy=cl[-1], xytext=cl[-1] - 0.1 * d,  # type: ignore[attr-defined]
+                        arrowprops={"arrowstyle": "-|>", "color": "#b0b0b0", "lw": 0.6}, zorder=1)
+    others_labelled = False
+    for tr in tracks:
+        if tr.role in _ROLE_STYLE:
+            continue
+        ok = np.isfinite(tr.xy[:, 0])
+        ax.plot(tr.xy[:, 0], tr.xy[:, 1], color="#555555", lw=1.0, zorder=2,  # type: ignore[attr-defined]
+                label=None if others_labelled else "others")
+        last = np.flatnonzero(ok)
+        if last.size:
+            ax.plot(*tr.xy[last[-1]], "o", color="#555555", ms=2.5, zorder=2)  # type: ignore[attr-defined]
+        others_labelled = True
+    for tr in tracks:
+        if tr.role not in _ROLE_STYLE:
+            continue
+        color, label = _ROLE_STYLE[tr.role]
+        obs, fut = tr.xy[:t_obs], tr.xy[t_obs - 1:]
+        ax.plot(obs[:, 0], obs[:, 1], color=color, lw=2.2, zorder=4, label=f"{label} observed")  # type: ignore[attr-defined]
+        ax.plot(fut[:, 0], fut[:, 1], color=color, lw=1.8, ls="--", zorder=4, label=f"{label} future")  # type: ignore[attr-defined]
+        ax.plot(*tr.xy[-1], "x", color=color, ms=7, zorder=5)  # type: ignore[attr-defined]
+        if boxes and tr.track_id in boxes:
+            length, width = boxes[tr.track_id]
+            p = tr.xy[t_obs - 1]
+            d = tr.xy[t_obs - 1] - tr.xy[max(t_obs - 6, 0)]
+            h = math.atan2(d[1], d[0]) if np.hypot(*d) > 0.2 else 0.0
+            u = np.array([math.cos(h), math.sin(h)])
+            v = np.array([-u[1], u[0]])
+            corners = [p + sx * length / 2 * u + sy * width / 2 * v for sx, sy in ((1, 1), (1, -1), (-1, -1), (-1, 1))]
+            ax.add_patch(Polygon(np.array(corners), closed=True, fc=color, ec="k", alpha=0.45, zorder=6))  # type: ignore[attr-defined]
+    ax.set_xlim(lo[0], hi[0])  # type: ignore[attr-defined]
+    ax.set_ylim(lo[1], hi[1])  # type: ignore[attr-defined]
+    ax.set_aspect("equal")  # type: ignore[attr-defined]
+    ax.set_xlabel("x (m)")  # type: ignore[attr-defined]
+    ax.set_ylabel("y (m)")  # type: ignore[attr-defined]
+    ax.legend(loc="upper right", fontsize=7, framealpha=0.85)  # type: ignore[attr-defined]
+    if title:
+        ax.set_title(title, fontsize=9)  # type: ignore[attr-defined]
+
+
+def read_map_lanes(path: Path) -> list[PlotLane]:
+    """Lane centrelines of an Argoverse 1 vector-map XML file (hardened parser).
+
+    Raises:
+        MissingMapError: no such file. MapFormatError: not a parsable map.
+    """
+    import defusedxml.ElementTree as ET
+
+    if not path.is_file():
+        raise MissingMapError(f"{path}: map file not found")
+    try:
+        root = ET.parse(str(path)).getroot()
+    except ET.ParseError as err:
+        raise MapFormatError(f"{path}: not a readable XML map ({err})") from err
+    nodes = {n.get("id"): (float(n.get("x")), float(n.get("y"))) for n in root.iter("node")}
+    lanes = []
+    for way in root.iter("way"):
+        pts = [nodes[nd.get("ref")] for nd in way.iter("nd") if nd.get("ref") in nodes]
+        tags = {t.get("k"): t.get("v") for t in way.iter("tag")}
+        if len(pts) >= 2:
+            lanes.append(PlotLane(np.asarray(pts, dtype=np.float64), tags.get("is_intersection") == "True"))
+    return lanes
+
+
+def read_scene_tracks(csv_path: Path) -> tuple[list[PlotTrack], int]:
+    """Tracks of an Argoverse 1 sequence CSV on its timestamp grid; returns (tracks, num_steps)."""
+    import pandas as pd
+
+    if not csv_path.is_file():
+        raise RawDataError(f"{csv_path}: scene file not found")
+    df = pd.read_csv(csv_path, dtype={"TRACK_ID": str, "OBJECT_TYPE": str, "CITY_NAME": str})
+    stamps = np.sort(df["TIMESTAMP"].unique())
+    step = np.searchsorted(stamps, df["TIMESTAMP"].to_numpy())
+    tracks = []
+    for tid, idx in sorted(df.groupby("TRACK_ID").indices.items()):
+        xy = np.full((len(stamps), 2), np.nan)
+        xy[step[idx]] = df[["X", "Y"]].to_numpy()[idx]
+        tracks.append(PlotTrack(str(tid), str(df["OBJECT_TYPE"].iloc[idx[0]]), xy))
+    return tracks, len(stamps)
+
+
+def plot_scene_dir(out_dir: Path, scene_id: str, png: Path, t_obs: int = 20, dpi: int = 130) -> Path:
+    """Render scene ``scene_id`` of a ``cgtp-synth`` folder into ``png``; returns the path."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    tracks, _ = read_scene_tracks(out_dir / DATA_DIR / f"{scene_id}.csv")
+    lanes = read_map_lanes(out_dir / MAP_DIR / SYNTH_MAP_FILE)
+    title = f"scene {scene_id}"
+    boxes: dict[str, tuple[float, float]] = {}
+    sidecar = out_dir / SIDECAR_NAME
+    if sidecar.is_file():
+        import pyarrow.parquet as pq
+
+        table = pq.read_table(sidecar).to_pylist()
+        row = next((r for r in table if r["scene_id"] == scene_id), None)
+        if row is not None:
+            title += f": {row['interaction']}, {'junction' if row['is_junction'] else 'non-junction'}"
+            if row["near_miss"]:
+                title += ", near-miss"
+            for tr in tracks:
+                if tr.role == "AGENT":
+                    boxes[tr.track_id] = (row["agent_length_m"], row["agent_width_m"])
+                elif tr.role == "AV":
+                    boxes[tr.track_id] = (row["av_length_m"], row["av_width_m"])
+    fig, ax = plt.subplots(figsize=(7.0, 7.0))
+    draw_scene(ax, lanes, tracks, t_obs, title=title, boxes=boxes)
+    fig.tight_layout()
+    png.parent.mkdir(parents=True, exist_ok=True)
+    tmp = png.with_name(png.name + ".tmp.png")
+    fig.savefig(tmp, dpi=dpi)
+    plt.close(fig)
+    tmp.replace(png)
+    return png

@@ -1,0 +1,112 @@
+"""The streaming loader: shapes, exactly-once splitting over workers and ranks, seeding, schema checks."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import pyarrow.parquet as pq
+import pytest
+import torch
+
+from cgtp_data.errors import SchemaMismatchError, StoreError
+from cgtp_data.store.schema import F_A, F_L, META_SCHEMA_VERSION
+from cgtp_model.data import StoreDataset, make_loader, open_store
+from tests.cgtp_model.store_builder import TINY_DIMS
+
+
+def _ids(dataset: StoreDataset, workers: int = 0) -> list[str]:
+    out: list[str] = []
+    for batch in make_loader(dataset, num_workers=workers):
+        out.extend(batch.sample_id)
+    return out
+
+
+@pytest.mark.unit
+def test_batch_shapes_and_masks(tiny_store: Path) -> None:
+    ds = StoreDataset(tiny_store, batch_size=5, shuffle=False)
+    batch = next(iter(ds))
+    d = TINY_DIMS
+    a = batch.a
+    assert len(batch) == 5
+    assert a.agent_vectors.shape == (5, d.num_agents, d.t_obs - 1, F_A)
+    assert a.lane_vectors.shape == (5, d.num_lanes, d.goals_per_lane - 1, F_L)
+    assert a.lane_vectors_valid.dtype == torch.bool
+    assert a.goal_xy.shape == (5, d.num_goals, 2) and a.goal_lane_segment_id.dtype == torch.int64
+    assert a.future_xy.shape == (5, d.t_fut, 2) and a.history_xy.shape == (5, d.t_obs, 2)
+    assert a.world_to_agent.dtype == torch.float64
+    # Lane vectors are consecutive candidates.
+    assert torch.allclose(a.lane_vectors[:, 0, :, 2:4], a.goal_xy[:, 1 : d.goals_per_lane])
+    # The labelled endpoint is the last future point.
+    assert torch.allclose(a.true_endpoint, a.future_xy[:, -1], atol=1e-5)
+
+
+@pytest.mark.unit
+def test_every_sample_once_per_epoch_over_ranks(tiny_store: Path) -> None:
+    all_ids = _ids(StoreDataset(tiny_store, batch_size=7, shuffle=False))
+    assert len(all_ids) == len(set(all_ids)) == 48
+    for epoch in (0, 1):
+        seen: list[str] = []
+        for rank in range(3):
+            ds = StoreDataset(tiny_store, batch_size=4, shuffle=True, shuffle_buffer=8, seed=3, rank=rank,
+                              world_size=3)
+            ds.set_epoch(epoch)
+            seen.extend(_ids(ds))
+        assert sorted(seen) == sorted(all_ids)
+
+
+@pytest.mark.unit
+def test_shuffle_is_seeded_and_changes_with_epoch(tiny_store: Path) -> None:
+    def order(seed: int, epoch: int) -> list[str]:
+        ds = StoreDataset(tiny_store, batch_size=4, shuffle=True, shuffle_buffer=16, seed=seed)
+        ds.set_epoch(epoch)
+        return _ids(ds)
+
+    assert order(1, 0) == order(1, 0)
+    assert order(1, 0) != order(1, 1)
+    assert order(1, 0) != order(2, 0)
+    assert sorted(order(1, 0)) == sorted(order(2, 1))
+
+
+@pytest.mark.integration
+def test_dataloader_workers_split_without_duplicates(tiny_store: Path) -> None:
+    ds = StoreDataset(tiny_store, batch_size=4, shuffle=True, shuffle_buffer=8, seed=0)
+    ids = _ids(ds, workers=2)
+    assert len(ids) == len(set(ids)) == 48
+
+
+@pytest.mark.unit
+def test_refuses_unknown_manifest_schema_version(tiny_store: Path, tmp_path: Path) -> None:
+    bad = tmp_path / "bad"
+    shutil.copytree(tiny_store, bad)
+    manifest = json.loads((bad / "manifest.json").read_text())
+    manifest["schema_version"] = 99
+    (bad / "manifest.json").write_text(json.dumps(manifest))
+    with pytest.raises(SchemaMismatchError, match="schema version 99"):
+        StoreDataset(bad, batch_size=4)
+
+
+@pytest.mark.unit
+def test_refuses_shard_with_unknown_schema_version(tiny_store: Path, tmp_path: Path) -> None:
+    bad = tmp_path / "bad_shard"
+    shutil.copytree(tiny_store, bad)
+    shard = sorted((bad / "shards").glob("*.parquet"))[0]
+    table = pq.read_table(shard)
+    meta = dict(table.schema.metadata)
+    meta[META_SCHEMA_VERSION] = b"7"
+    pq.write_table(table.replace_schema_metadata(meta), shard)
+    with pytest.raises(SchemaMismatchError, match=str(shard.name)):
+        open_store(bad)
+
+
+@pytest.mark.unit
+def test_missing_store_is_a_clear_error(tmp_path: Path) -> None:
+    with pytest.raises(StoreError, match="no manifest"):
+        StoreDataset(tmp_path / "nowhere", batch_size=4)
+
+
+@pytest.mark.unit
+def test_lane_ids_can_be_skipped(tiny_store: Path) -> None:
+    batch = next(iter(StoreDataset(tiny_store, batch_size=3, shuffle=False, lane_ids=False)))
+    assert batch.a.goal_lane_segment_id.shape == (3, 0)
