@@ -95,7 +95,7 @@ class StoreConfig:
     rows_per_shard: int = 4096
     rows_per_row_group: int = 256
     compression: str = "zstd"
-    compression_level: int = 3
+    compression_level: int = 1
 
     def validate(self) -> None:
         if self.rows_per_shard < 1 or self.rows_per_row_group < 1:

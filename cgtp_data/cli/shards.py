@@ -153,6 +153,12 @@ def _xy(v: tuple[float, float] | None, digits: int = 2) -> str:
     return "-" if v is None else f"({v[0]:.{digits}f}, {v[1]:.{digits}f})"
 
 
+def _ids(track_ids: Sequence[str], shown: int = 4) -> str:
+    """The first ``shown`` track ids (the agent, its partner, ...), then how many more."""
+    head = ", ".join(track_ids[:shown])
+    return head + (f", ... (+{len(track_ids) - shown}; --json lists all)" if len(track_ids) > shown else "")
+
+
 def _agent_lines(a: AgentSummary) -> list[str]:
     role = "A" if a.role == "agent_a" else "B"
     lanes = f"{a.lanes_found} of {a.num_lanes}" + ("  [virtual-lane fallback]" if a.lane_fallback else "")
@@ -166,7 +172,7 @@ def _agent_lines(a: AgentSummary) -> list[str]:
         f"  speed            {a.speed_mps:.2f} m/s",
         f"  history / future {a.history_valid_steps}/{a.history_steps} and {a.future_valid_steps}/{a.future_steps}"
         " valid steps",
-        f"  agents           {a.agents_present} present, {a.agents_masked} masked: {', '.join(a.present_track_ids)}",
+        f"  agents           {a.agents_present} present, {a.agents_masked} masked: {_ids(a.present_track_ids)}",
         f"  lanes            {lanes}",
         f"  goal candidates  {a.valid_goals} valid of {a.num_goals} ({a.intersection_goals} in intersections)",
         f"  true goal        index {target} at {_xy(a.goal_target_xy)} m, offset {_xy(a.goal_target_offset_xy, 3)} m,"

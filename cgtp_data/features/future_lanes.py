@@ -64,9 +64,13 @@ def find_start_lanes(
     of its successors is a start lane too: both describe the same future from the same joint.
     """
     radii = cfg.lane_search_radii_m
-    ids, dist, arc, direction = graph.lanes_near_arrays(position_xy, max(max(radii), NEIGHBOR_RADIUS_M))
-    dheading = np.abs((direction - heading_rad + math.pi) % (2.0 * math.pi) - math.pi)
-    ok = dheading <= cfg.max_heading_diff_rad
+    # Most agents are on a lane: a small query first, the widest radius only when it finds nothing.
+    for query in (max(radii[0], NEIGHBOR_RADIUS_M), max(max(radii), NEIGHBOR_RADIUS_M)):
+        ids, dist, arc, direction = graph.lanes_near_arrays(position_xy, query)
+        dheading = np.abs((direction - heading_rad + math.pi) % (2.0 * math.pi) - math.pi)
+        ok = dheading <= cfg.max_heading_diff_rad
+        if ok.any() and float(dist[ok].min()) <= radii[0]:
+            break
     if not ok.any():
         return []
     nearest = float(dist[ok].min())
@@ -81,11 +85,24 @@ def find_start_lanes(
         )
     ]
     ids = {c.lane_id for c in aligned}
+    # A projection clamped at a lane's end means the agent is past it: when a successor is a start
+    # lane too, that successor holds the same future, so the clamped lane goes. A projection clamped
+    # at a lane's start means the agent is before it: when a predecessor start lane still holds the
+    # agent (not clamped at its end), the future through this lane is found from there.
+    end_clamped = {
+        c.lane_id
+        for c in aligned
+        if graph.lane_length_m(c.lane_id) - c.arc_length_m <= JOINT_TOLERANCE_M
+        and any(s in ids for s in graph.successors(c.lane_id))
+    }
+    entered_by_holder = {
+        s for c in aligned if c.lane_id not in end_clamped for s in graph.successors(c.lane_id)
+    }
     aligned = [
         c
         for c in aligned
-        if graph.lane_length_m(c.lane_id) - c.arc_length_m > JOINT_TOLERANCE_M
-        or not any(s in ids for s in graph.successors(c.lane_id))
+        if c.lane_id not in end_clamped
+        and not (c.lane_id in entered_by_holder and c.arc_length_m <= JOINT_TOLERANCE_M)
     ]
     cost = {
         c.lane_id: c.distance_m + HEADING_WEIGHT_M_PER_RAD * _angle_diff(c.direction_rad, heading_rad)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import weakref
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -61,38 +62,92 @@ def _lane_arrays(graph: LaneGraph, lane_id: int) -> _LaneArrays:
     return entry
 
 
+_PATH_GAP_M = 1.0
+"""Arc-length gap between consecutive paths when all paths of an agent are sampled in one pass."""
+
+
+@dataclass(frozen=True, eq=False)
+class PathGoals:
+    """Key points of n paths, sampled in one vectorised pass.
+
+    Attributes:
+        xy: (n, G, 2) float64, world frame, metres; zeros where invalid.
+        valid: (n, G) bool; a prefix of each row (False past the end of a short path).
+        lane_segment_id: (n, G) int64, -1 where invalid.
+        flags: (n, G) uint8 ``FLAG_*`` bits.
+        num_valid: (n,) int64 valid points per path.
+    """
+
+    xy: NDArrayF64
+    valid: NDArrayBool
+    lane_segment_id: NDArrayI64
+    flags: NDArrayU8
+    num_valid: NDArrayI64
+
+    def path(self, k: int) -> LaneGoals:
+        return LaneGoals(self.xy[k], self.valid[k], self.lane_segment_id[k], self.flags[k])
+
+
+def sample_paths_goals(
+    graph: LaneGraph,
+    paths: Sequence[tuple[tuple[int, ...], float]],
+    num_goals: int,
+    spacing_m: float,
+) -> PathGoals:
+    """``num_goals`` points every ``spacing_m`` along each path ``(lane_ids, start_arc_m)``.
+
+    Each path starts at arc length ``start_arc_m`` of its first lane (the agent's projection) and
+    runs along the concatenated centerlines of its lanes. Linear interpolation along the polyline:
+    on a straight piece consecutive points are exactly ``spacing_m`` apart. A point on a lane joint
+    belongs to the lane it enters. All paths are laid end to end on one arc-length axis (separated
+    by a gap) so that one ``np.interp`` serves them all.
+    """
+    n = len(paths)
+    s_rel = spacing_m * np.arange(num_goals, dtype=np.float64)
+    xs: list[NDArrayF64] = []
+    ys: list[NDArrayF64] = []
+    cs: list[NDArrayF64] = []
+    lane_starts: list[float] = []
+    lane_ids: list[int] = []
+    lane_bits: list[int] = []
+    first = np.empty(n)
+    end = np.empty(n)
+    base = 0.0
+    for j, (ids, start_arc) in enumerate(paths):
+        first[j] = base + start_arc
+        s_end = start_arc + s_rel[-1]
+        offset = 0.0
+        for lid in ids:
+            x, y, cum, length, bits = _lane_arrays(graph, lid)
+            xs.append(x)
+            ys.append(y)
+            cs.append(cum + (base + offset))
+            lane_starts.append(base + offset)
+            lane_ids.append(lid)
+            lane_bits.append(bits)
+            offset += length
+            if offset >= s_end:
+                break
+        end[j] = base + offset
+        base += offset + _PATH_GAP_M
+    s = first[:, None] + s_rel[None, :]
+    valid = s <= end[:, None] + 1e-9
+    flat = s.reshape(-1)
+    pc = np.concatenate(cs)
+    xy = np.empty((n, num_goals, 2))
+    xy[..., 0] = np.interp(flat, pc, np.concatenate(xs)).reshape(n, num_goals)
+    xy[..., 1] = np.interp(flat, pc, np.concatenate(ys)).reshape(n, num_goals)
+    lane_k = np.searchsorted(np.asarray(lane_starts), s, side="right") - 1
+    seg_ids = np.asarray(lane_ids, dtype=np.int64)[lane_k]
+    flags = np.asarray(lane_bits, dtype=np.uint8)[lane_k]
+    xy[~valid] = 0.0
+    seg_ids[~valid] = -1
+    flags[~valid] = 0
+    return PathGoals(xy, valid, seg_ids, flags, valid.sum(axis=1))
+
+
 def sample_path_goals(
     graph: LaneGraph, lane_ids: tuple[int, ...], start_arc_m: float, num_goals: int, spacing_m: float
 ) -> LaneGoals:
-    """``num_goals`` points every ``spacing_m`` along the concatenated centerlines of ``lane_ids``,
-    starting at arc length ``start_arc_m`` of the first lane (the agent's projection).
-
-    Linear interpolation along the polyline: on a straight piece consecutive points are exactly
-    ``spacing_m`` apart. A point on a lane joint belongs to the lane it enters.
-    """
-    s = start_arc_m + spacing_m * np.arange(num_goals, dtype=np.float64)
-    s_end = float(s[-1])
-    xs, ys, cums, lane_start = [], [], [], []
-    offset = 0.0
-    bits_per_lane = []
-    for lid in lane_ids:
-        x, y, cum, length, bits = _lane_arrays(graph, lid)
-        xs.append(x)
-        ys.append(y)
-        cums.append(cum + offset)
-        lane_start.append(offset)
-        bits_per_lane.append(bits)
-        offset += length
-        if offset >= s_end:
-            break
-    total = offset
-    px, py, pc = np.concatenate(xs), np.concatenate(ys), np.concatenate(cums)
-    valid = s <= total + 1e-9
-    xy = np.stack([np.interp(s, pc, px), np.interp(s, pc, py)], axis=1)
-    lane_k = np.searchsorted(np.asarray(lane_start), s, side="right") - 1
-    ids = np.asarray(lane_ids[: len(lane_start)], dtype=np.int64)[lane_k]
-    flags = np.asarray(bits_per_lane, dtype=np.uint8)[lane_k]
-    xy[~valid] = 0.0
-    ids[~valid] = -1
-    flags[~valid] = 0
-    return LaneGoals(xy=xy, valid=valid, lane_segment_id=ids, flags=flags)
+    """Key points of one path; see :func:`sample_paths_goals`."""
+    return sample_paths_goals(graph, [(lane_ids, start_arc_m)], num_goals, spacing_m).path(0)

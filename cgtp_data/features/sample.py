@@ -12,7 +12,7 @@ from cgtp_data.config import FeatureConfig
 from cgtp_data.errors import FeatureError, SceneError
 from cgtp_data.features.frames import rotate_vectors, to_agent, world_to_agent_transform
 from cgtp_data.features.future_lanes import future_lane_paths
-from cgtp_data.features.goals import LaneGoals, sample_path_goals
+from cgtp_data.features.goals import LaneGoals, sample_paths_goals
 from cgtp_data.features.heading import estimate_heading
 from cgtp_data.features.neighbors import SceneArrays, select_surrounding
 from cgtp_data.scene import Scene, Track
@@ -82,24 +82,27 @@ def _lane_goals(
     if graph is None or not cfg.use_map:
         return [], True
     cur = track.xy[cfg.t_obs - 1]
-    chosen: list[LaneGoals] = []
-    counts: list[int] = []  # valid candidates form a prefix of each lane
-    for path in future_lane_paths(graph, cur, heading, cfg, cfg.num_lanes):
-        goals = sample_path_goals(graph, path.lane_ids, path.start_arc_m, cfg.goals_per_lane, cfg.goal_spacing_m)
-        n_valid = int(goals.valid.sum())
+    paths = future_lane_paths(graph, cur, heading, cfg, cfg.num_lanes)
+    if not paths:
+        return [], True
+    sampled = sample_paths_goals(
+        graph, [(p.lane_ids, p.start_arc_m) for p in paths], cfg.goals_per_lane, cfg.goal_spacing_m
+    )
+    chosen: list[int] = []
+    for k in range(len(paths)):
+        n_valid = int(sampled.num_valid[k])
         duplicate = False
-        for other, n_other in zip(chosen, counts, strict=True):
-            n = min(n_valid, n_other)
-            d = goals.xy[:n] - other.xy[:n]
+        for j in chosen:
+            n = min(n_valid, int(sampled.num_valid[j]))
+            d = sampled.xy[k, :n] - sampled.xy[j, :n]
             if n and float((d * d).sum(axis=1).max()) < _DUPLICATE_PATH_M**2:
                 duplicate = True
                 break
         if not duplicate:
-            chosen.append(goals)
-            counts.append(n_valid)
+            chosen.append(k)
             if len(chosen) == cfg.num_lanes:
                 break
-    return chosen, not chosen
+    return [sampled.path(k) for k in chosen], False
 
 
 def _goal_arrays(

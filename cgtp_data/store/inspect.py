@@ -197,8 +197,14 @@ def _dtype_name(values: np.ndarray) -> str:
     return "str" if values.dtype == object or values.dtype.kind in "US" else str(values.dtype)
 
 
-def _summarize_values(values: np.ndarray) -> str:
-    """A one-line summary of one sample's field: min/max/mean for numbers, counts for bools, text for strings."""
+def _summarize_values(values: np.ndarray, name: str = "") -> str:
+    """A one-line summary of one sample's field: min/max/mean for numbers, counts for bools, text for strings.
+
+    Integer id fields (``*_id``) with more than one value are summarized as distinct ids (``-1`` = padding).
+    """
+    if name.endswith("_id") and values.dtype.kind == "i" and values.ndim >= 1:
+        ids = np.unique(values[values >= 0])
+        return f"{ids.size} distinct ids" + (f" ({int((values < 0).sum())} padding -1)" if (values < 0).any() else "")
     if values.dtype == object or values.dtype.kind in "US":
         items = list(np.ravel(values))
         if values.ndim == 0:
@@ -290,7 +296,7 @@ def summarize_sample(row: Mapping[str, np.ndarray], dims: StoreDims, index: int 
         name: _scalar(one[name]) for name in TOP_FIELDS if name in one and name != "sample_id"
     }
     fields = tuple(
-        FieldSummary(name, tuple(np.shape(v)), _dtype_name(np.asarray(v)), _summarize_values(np.asarray(v)))
+        FieldSummary(name, tuple(np.shape(v)), _dtype_name(np.asarray(v)), _summarize_values(np.asarray(v), name))
         for name, v in one.items()
     )
     agents = tuple(_agent_summary(one, role, dims) for role in AGENT_COLUMNS)
@@ -346,12 +352,12 @@ _PATHLIKE = re.compile(r"\S+\.(?:csv|parquet|json|tfrecord|xml|pb)(?:#\S*)?")
 def reason_pattern(reason: str, source_file: str = "", scene_id: str | None = None) -> str:
     """Group key of an error message: the file, scene id, quoted values and numbers become placeholders.
 
-    >>> reason_pattern("a/b.csv: agent A has 1 observed points", "a/b.csv")
+    >>> reason_pattern("/raw/a/b.csv: agent A has 1 observed points", "a/b.csv")
     '<file>: agent A has <n> observed points'
     """
     text = reason
-    if source_file:
-        text = text.replace(source_file, "<file>")
+    if source_file:  # the reason may name it with the raw-dir prefix: the whole path token goes
+        text = re.sub(r"[^\s'\"]*" + re.escape(source_file), "<file>", text)
     if scene_id:
         text = text.replace(scene_id, "<scene>")
     text = _PATHLIKE.sub("<file>", text)

@@ -4,9 +4,9 @@ Layout of a store directory::
 
     STORE/
       manifest.json               this file's content (written atomically)
-      shards/<split>-w<worker>-<seq>.parquet   sample shards (names deterministic)
-      errors/errors-w<worker>-<seq>.parquet    the error table (file, reason, stage, ...)
-      progress/                   per-worker journals of finished sources (resume)
+      shards/<split>-c<chunk>-<seq>.parquet    sample shards (names deterministic: by chunk of sources)
+      errors/errors-c<chunk>-<seq>.parquet     the error table (file, reason, stage, ...)
+      progress/                   per-chunk journals of finished sources (resume)
 
 The manifest lists every shard with rows, bytes and sha256. It is rewritten after each shard
 closes, so a killed run leaves a manifest that describes exactly the complete shards on disk.

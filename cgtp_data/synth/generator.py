@@ -41,6 +41,7 @@ log = logging.getLogger(__name__)
 
 MAX_ATTEMPTS: Final = 40
 CHUNK: Final = 64
+BATCH: Final = 16
 
 
 @dataclass(frozen=True)
@@ -70,37 +71,86 @@ def draw_kind(rng: np.random.Generator, kinds: tuple[InteractionKind, ...], junc
     return kind, junction or kind in JUNCTION_ONLY
 
 
+def generate_scenes(
+    smap: SynthMap, items: list[tuple[str, int]], kinds: tuple[InteractionKind, ...], junction_ratio: float,
+    batch: int = BATCH,
+) -> list[SceneOutput | SceneError]:
+    """Design, simulate, verify and render scenes ``items`` = [(scene id, scene seed), ...].
+
+    Attempts of up to ``batch`` scenes are simulated together; a scene whose attempt misses its
+    interaction, its junction flag, or has overlapping boxes is redrawn with the next attempt.
+    Each scene's output depends only on its id, seed, ``kinds`` and ``junction_ratio``.
+
+    Returns:
+        One ``SceneOutput`` per item, or the ``SceneError`` of a scene that failed every attempt.
+    """
+    n = len(items)
+    drawn = [draw_kind(np.random.default_rng([seed, 1 << 20]), kinds, junction_ratio) for _, seed in items]
+    attempt = [0] * n
+    fallback: list[tuple[Design, SimResult, int] | None] = [None] * n
+    out: list[SceneOutput | SceneError | None] = [None] * n
+    pending = list(range(n))
+    while pending:
+        group: list[tuple[int, Design, np.random.Generator]] = []
+        rest: list[int] = []
+        for j in pending:
+            if len(group) >= batch:
+                rest.append(j)
+                continue
+            kind, junction = drawn[j]
+            while attempt[j] < MAX_ATTEMPTS:
+                rng = np.random.default_rng([items[j][1], attempt[j]])
+                design = design_scene(smap, kind, junction, rng)
+                if design is not None:
+                    group.append((j, design, rng))
+                    break
+                attempt[j] += 1
+            else:
+                out[j] = _give_up(items[j], kind, fallback[j])
+        pending = rest
+        if not group:
+            continue
+        results = Simulation(smap, [(d.specs, rng) for _, d, rng in group]).run(NUM_STEPS)
+        for (j, design, rng), result in zip(group, results, strict=True):
+            attempt[j] += 1
+            if is_junction(smap, result) != design.junction or not interaction_ok(smap, design, result):
+                pending.append(j)
+                continue
+            length = np.array([sp.length for sp in design.specs])
+            width = np.array([sp.width for sp in design.specs])
+            if boxes_overlap(result.xy, result.heading, length, width).any():
+                fallback[j] = fallback[j] or (design, result, attempt[j])
+                pending.append(j)
+                continue
+            out[j] = _render(items[j][0], items[j][1], design, result, rng, attempt[j], near_miss=False)
+        pending.sort()
+    return [o if o is not None else SceneError("internal: scene not generated") for o in out]
+
+
+def _give_up(item: tuple[str, int], kind: InteractionKind, fallback: tuple[Design, SimResult, int] | None
+             ) -> SceneOutput | SceneError:
+    """After ``MAX_ATTEMPTS``: keep an attempt whose only fault was a box overlap, flagged near-miss."""
+    scene_id, seed = item
+    if fallback is not None:
+        design, result, attempt = fallback
+        rng = np.random.default_rng([seed, attempt, 1])
+        return _render(scene_id, seed, design, result, rng, MAX_ATTEMPTS, near_miss=True)
+    return SceneError(f"scene {scene_id} (seed {seed}): no {kind.value} design passed its checks in "
+                      f"{MAX_ATTEMPTS} attempts")
+
+
 def generate_scene(
     smap: SynthMap, scene_id: str, seed: int, kinds: tuple[InteractionKind, ...], junction_ratio: float
 ) -> SceneOutput:
-    """Design, simulate, verify and render one scene (pure: same arguments, same output).
+    """One scene (see ``generate_scenes``).
 
     Raises:
         SceneError: no design passed its checks in ``MAX_ATTEMPTS`` attempts.
     """
-    kind, junction = draw_kind(np.random.default_rng([seed, 1 << 20]), kinds, junction_ratio)
-    fallback: tuple[Design, SimResult, int] | None = None
-    for attempt in range(MAX_ATTEMPTS):
-        rng = np.random.default_rng([seed, attempt])
-        design = design_scene(smap, kind, junction, rng)
-        if design is None:
-            continue
-        result = Simulation(smap, design.specs, rng).run(NUM_STEPS)
-        if is_junction(smap, result) != junction or not interaction_ok(smap, design, result):
-            continue
-        length = np.array([s.length for s in design.specs])
-        width = np.array([s.width for s in design.specs])
-        if boxes_overlap(result.xy, result.heading, length, width).any():
-            fallback = fallback or (design, result, attempt)
-            continue
-        return _render(scene_id, seed, design, result, rng, attempt + 1, near_miss=False)
-    if fallback is not None:
-        design, result, attempt = fallback
-        return _render(scene_id, seed, design, result, np.random.default_rng([seed, attempt]), MAX_ATTEMPTS,
-                       near_miss=True)
-    raise SceneError(
-        f"scene {scene_id} (seed {seed}): no {kind.value} design passed its checks in {MAX_ATTEMPTS} attempts"
-    )
+    (result,) = generate_scenes(smap, [(scene_id, seed)], kinds, junction_ratio)
+    if isinstance(result, SceneError):
+        raise result
+    return result
 
 
 def _render(scene_id: str, seed: int, design: Design, result: SimResult, rng: np.random.Generator, attempts: int,
@@ -132,15 +182,13 @@ def _chunk(
 ) -> list[tuple[int, dict[str, object] | None, int, str]]:
     """Worker: generate and write the scenes ``indices``; returns (index, row or None, attempts, error)."""
     smap = cached_map(map_size)
+    items = [(str(first_id + i), scene_seed(seed, i)) for i in indices]
     out: list[tuple[int, dict[str, object] | None, int, str]] = []
-    for i in indices:
-        sid = str(first_id + i)
-        try:
-            scene = generate_scene(smap, sid, scene_seed(seed, i), kinds, junction_ratio)
-        except SceneError as err:
-            out.append((i, None, 0, str(err)))
+    for i, scene in zip(indices, generate_scenes(smap, items, kinds, junction_ratio), strict=True):
+        if isinstance(scene, SceneError):
+            out.append((i, None, MAX_ATTEMPTS, str(scene)))
             continue
-        write_atomic(Path(data_dir) / f"{sid}.csv", scene.csv)
+        write_atomic(Path(data_dir) / f"{scene.scene_id}.csv", scene.csv)
         out.append((i, scene.row, scene.attempts, ""))
     return out
 

@@ -173,6 +173,7 @@ class SynthMap:
         self.graph: LaneGraph = LaneGraph([], map_id="SYN")
         self.reach_m: dict[int, float] = {}
         self.lengths_m: dict[int, float] = {}
+        self.aux_lane_ids = np.zeros(0, dtype=np.int64)
 
     # ------------------------------------------------------------------ building helpers
     def _new_id(self) -> int:
@@ -215,6 +216,8 @@ class SynthMap:
             link.direction = link.direction @ rot.T
         self.graph = LaneGraph(self._segments, map_id=f"SYN ({self.size.value})")
         self.lengths_m = {ln.lane_id: ln.length_m for ln in self._segments}
+        self.aux_lane_ids = np.array(sorted(lid for lid, m in self.meta.items() if m.kind is LaneKind.AUX),
+                                     dtype=np.int64)
         self._compute_reach()
 
     def _compute_reach(self, cap_m: float = 600.0) -> None:

@@ -80,6 +80,22 @@ def build_route(smap: SynthMap, lanes: list[int]) -> Route:
     )
 
 
+_ROUTE_CACHE: dict[tuple[int, tuple[int, ...]], Route] = {}
+_ROUTE_CACHE_MAX: Final = 4096
+
+
+def cached_route(smap: SynthMap, lanes: tuple[int, ...]) -> Route:
+    """``build_route`` with a per-process cache (routes are immutable; the cache is cleared when full)."""
+    key = (id(smap), lanes)
+    route = _ROUTE_CACHE.get(key)
+    if route is None:
+        if len(_ROUTE_CACHE) >= _ROUTE_CACHE_MAX:
+            _ROUTE_CACHE.clear()
+        route = build_route(smap, list(lanes))
+        _ROUTE_CACHE[key] = route
+    return route
+
+
 def extend_lanes(
     smap: SynthMap,
     start: list[int],

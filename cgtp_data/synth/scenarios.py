@@ -17,7 +17,7 @@ import numpy as np
 
 from cgtp_data.maps.lane_graph import TurnDirection
 from cgtp_data.synth.road_network import HIGHWAY_LANES, Intersection, LaneKind, Link, SynthMap
-from cgtp_data.synth.routes import extend_lanes
+from cgtp_data.synth.routes import ROUTE_DS_M, build_route, extend_lanes
 from cgtp_data.synth.simulator import SimResult, VehicleSpec
 from cgtp_data.types import NDArrayF64
 
@@ -277,72 +277,98 @@ def _highway_merge(smap: SynthMap, rng: np.random.Generator, yielding: bool) -> 
 
 def _junction_conflict(smap: SynthMap, rng: np.random.Generator, kind: InteractionKind) -> Design | None:
     """A goes straight through an intersection; B crosses, merges into or turns left across A's path."""
-    inter_idx = int(rng.integers(0, len(smap.intersections)))
-    inter = smap.intersections[inter_idx]
-    if len(inter.arms) < 3:
-        return None
-    incoming = _incoming(smap, inter_idx)
-    arms = sorted(incoming)
-    if kind is InteractionKind.YIELD:
-        arms = [a for a in arms if a % 2 == inter.major_axis] or arms
-    arm_a = arms[int(rng.integers(0, len(arms)))]
-    link_a = incoming[arm_a]
-    k_a = int(rng.integers(0, 2))
-    c_a = _conn(inter, link_a, k_a, TurnDirection.NONE)
-    if c_a < 0:
-        return None
-    rels = smap.relations(c_a)
-    options: list[tuple[Link, int, TurnDirection, int]] = []
-    for arm_b, link_b in sorted(incoming.items()):
-        if arm_b == arm_a:
-            continue
-        for k_b in range(2):
-            for turn, c_b in sorted(inter.connectors.get(link_b.lanes[k_b][-1], {}).items(), key=lambda t: t[0].value):
-                rel = rels.get(c_b)
-                if rel is None:
-                    continue
-                if kind is InteractionKind.LEFT_TURN:
-                    ok = turn is TurnDirection.LEFT and (arm_b - arm_a) % 4 == 2 and rel.kind == "cross"
-                elif kind is InteractionKind.MERGE:
-                    ok = rel.kind == "merge"
-                else:
-                    ok = rel.kind in ("cross", "merge") and not rel.a_yields
-                if ok:
-                    options.append((link_b, k_b, turn, c_b))
+    options = _junction_options(smap, kind)
     if not options:
         return None
-    link_b, k_b, turn_b, c_b = options[int(rng.integers(0, len(options)))]
-    rel = rels[c_b]
+    link_a, k_a, c_a, link_b, k_b, turn_b, c_b = options[int(rng.integers(0, len(options)))]
+    rel = smap.relations(c_a)[c_b]
     v_a = float(rng.uniform(9.0, 13.0))
-    len_a, _ = _car(rng, False)
-    t_a = float(rng.uniform(1.8, 3.6))  # A's front reaches the conflict zone at about t_a
-    d_a = v_a * t_a + 0.5 * len_a  # centre distance to the zone start
-    x_a = link_a.length_m - (d_a - rel.a0)
-    if x_a < 2.0:
-        return None
-    la, ua = _link_pos(smap, link_a, k_a, x_a)
-    turns_a = [TurnDirection.NONE]
-    a = _spec(rng, _route(smap, la, ua, v_a + 1.5, turns_a, rng), ua, v_a, v_a + 1.5, False,
-              discretionary_lc=False, turns=turns_a)
-    if kind is InteractionKind.LEFT_TURN:
-        t_b = t_a - float(rng.uniform(-5.5, 1.0))
-    elif kind is InteractionKind.MERGE:
-        t_b = t_a - float(rng.uniform(-4.5, 1.0))
-    else:
+    # times at which A's and B's fronts would reach the conflict zone, undisturbed
+    if kind is InteractionKind.YIELD:
+        t_a = float(rng.uniform(1.5, 3.2))
         t_b = t_a + float(rng.uniform(-1.5, 0.8))
+    else:  # left turn, merge: either may go first
+        t_b = float(rng.uniform(0.8, 2.5))
+        t_a = float(np.clip(t_b + rng.uniform(-1.0, 4.0), 1.0, 6.0))
     v_b = float(rng.uniform(6.0, 10.0))
-    d_b_stop = float(np.clip(v_b * max(t_b, 0.3) - rel.b0, 4.0, link_b.length_m - 2.0))
-    lb, ub = _link_pos(smap, link_b, k_b, link_b.length_m - d_b_stop)
-    turns_b = [turn_b]
-    b = _spec(rng, _route(smap, lb, ub, v_b + 2, turns_b, rng), ub, v_b, v_b + 2.0, False,
-              discretionary_lc=False, turns=turns_b,
-              crit_gap_s=float(rng.uniform(4.5, 6.0) if kind is InteractionKind.YIELD else rng.uniform(3.8, 5.5)))
-    if c_a not in a.lanes or c_b not in b.lanes:
+    turns_a, turns_b = [TurnDirection.NONE], [turn_b]
+    placed_a = _place_before(smap, link_a, k_a, turns_a, rng, v_a, v_a + 1.5, c_a, rel.a0, t_a)
+    placed_b = _place_before(smap, link_b, k_b, turns_b, rng, v_b, v_b + 2.0, c_b, rel.b0, max(t_b, 0.3))
+    if placed_a is None or placed_b is None:
         return None
+    a = _spec(rng, placed_a[0], placed_a[1], v_a, v_a + 1.5, False, discretionary_lc=False, turns=turns_a)
+    b = _spec(rng, placed_b[0], placed_b[1], v_b, v_b + 2.0, False, discretionary_lc=False, turns=turns_b,
+              crit_gap_s=float(rng.uniform(4.5, 6.0) if kind is InteractionKind.YIELD else rng.uniform(3.8, 5.5)))
     sa = _arc_of(smap, a.lanes, c_a)
     sb = _arc_of(smap, b.lanes, c_b)
     return Design(kind, True, [a, b], conflict_a=(sa + rel.a0, sa + rel.a1), conflict_b=(sb + rel.b0, sb + rel.b1),
                   b_connector=c_b, notes={"protect_m": 25.0})
+
+
+def _place_before(
+    smap: SynthMap, link: Link, k: int, turns: list[TurnDirection], rng: np.random.Generator, v: float, v_des: float,
+    connector: int, zone_offset_m: float, t_target_s: float,
+) -> tuple[list[int], float] | None:
+    """Start a vehicle on lane ``k`` of ``link`` so that, at speed ``v`` slowed by curves, its front
+    reaches ``zone_offset_m`` into ``connector`` after about ``t_target_s``; (lanes, s0) or None."""
+    first = link.lanes[k][0]
+    lanes = extend_lanes(smap, link.lanes[k], link.length_m + v_des * 6.5 + 80.0, turns, rng)
+    if connector not in lanes:
+        return None
+    route = build_route(smap, lanes)
+    s_zone = _arc_of(smap, lanes, connector) + zone_offset_m - 2.5
+    grid = np.arange(route.v_env.shape[0]) * ROUTE_DS_M
+    speed = np.minimum(v, route.v_env)
+    t_cum = np.concatenate([[0.0], np.cumsum(ROUTE_DS_M / np.maximum(speed[:-1], 0.5))])
+    t_zone = float(np.interp(s_zone, grid, t_cum))
+    s0 = float(np.interp(t_zone - t_target_s, t_cum, grid))
+    s0 = min(max(s0, 2.0), link.length_m - 3.0)
+    # drop the lanes behind the start
+    while len(lanes) > 1 and smap.lengths_m[lanes[0]] <= s0 and lanes[0] != connector:
+        s0 -= smap.lengths_m[lanes[0]]
+        lanes = lanes[1:]
+    if lanes[0] == first and s0 < 0:
+        return None
+    return lanes, s0
+
+
+def _junction_options(smap: SynthMap, kind: InteractionKind) -> list[tuple[Link, int, int, Link, int, TurnDirection, int]]:
+    """Every (A's link, lane, straight connector, B's link, lane, turn, connector) that makes ``kind``."""
+    cache: dict[InteractionKind, list[tuple[Link, int, int, Link, int, TurnDirection, int]]] = getattr(
+        smap, "_junction_options_cache", {})
+    if kind in cache:
+        return cache[kind]
+    out = []
+    for inter_idx, inter in enumerate(smap.intersections):
+        incoming = _incoming(smap, inter_idx)
+        for arm_a, link_a in sorted(incoming.items()):
+            if kind is InteractionKind.YIELD and arm_a % 2 != inter.major_axis:
+                continue
+            for k_a in range(2):
+                c_a = _conn(inter, link_a, k_a, TurnDirection.NONE)
+                if c_a < 0:
+                    continue
+                rels = smap.relations(c_a)
+                for arm_b, link_b in sorted(incoming.items()):
+                    if arm_b == arm_a:
+                        continue
+                    for k_b in range(2):
+                        conns = inter.connectors.get(link_b.lanes[k_b][-1], {})
+                        for turn, c_b in sorted(conns.items(), key=lambda t: t[0].value):
+                            rel = rels.get(c_b)
+                            if rel is None:
+                                continue
+                            if kind is InteractionKind.LEFT_TURN:
+                                ok = turn is TurnDirection.LEFT and (arm_b - arm_a) % 4 == 2 and rel.kind == "cross"
+                            elif kind is InteractionKind.MERGE:
+                                ok = rel.kind == "merge"
+                            else:
+                                ok = rel.kind in ("cross", "merge") and not rel.a_yields
+                            if ok:
+                                out.append((link_a, k_a, c_a, link_b, k_b, turn, c_b))
+    cache[kind] = out
+    smap._junction_options_cache = cache  # type: ignore[attr-defined]
+    return out
 
 
 def _arc_of(smap: SynthMap, lanes: list[int], lane: int) -> float:
@@ -476,8 +502,8 @@ def interaction_ok(smap: SynthMap, design: Design, result: SimResult) -> bool:
     entered = bool((result.lane[1] == design.b_connector).any())
     if kind is InteractionKind.LEFT_TURN:
         return entered and (a_done >= 0 or b_in >= 0)
-    # junction merge: B ends on A's lane, both having passed the merge
-    return entered and lane_b_end in design.specs[0].lanes and (a_done >= 0 or b_in >= 0)
+    # junction merge: B turns into the lane A takes, and one of them reaches the merge zone
+    return entered and (a_done >= 0 or b_in >= 0)
 
 
 def first_step(mask: np.ndarray) -> int:

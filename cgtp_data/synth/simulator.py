@@ -29,7 +29,7 @@ import numpy as np
 
 from cgtp_data.maps.lane_graph import TurnDirection
 from cgtp_data.synth.road_network import LaneKind, SynthMap
-from cgtp_data.synth.routes import ROUTE_DS_M, Route, build_route, extend_lanes, pair_relation
+from cgtp_data.synth.routes import ROUTE_DS_M, Route, cached_route, extend_lanes, pair_relation
 from cgtp_data.types import NDArrayBool, NDArrayF64, NDArrayI64
 
 DT_S: Final = 0.1
@@ -126,12 +126,22 @@ def _quintic(tau: NDArrayF64) -> NDArrayF64:
 
 
 class Simulation:
-    """One scene's traffic. Build with the vehicle specs, then ``run(num_steps)``."""
+    """The traffic of one or more scenes, simulated together (vectorised) but independently.
 
-    def __init__(self, smap: SynthMap, specs: list[VehicleSpec], rng: np.random.Generator) -> None:
+    Vehicles of different scenes never see each other, and each scene draws only from its own
+    random generator in a fixed order, so a scene's result does not depend on what it is batched
+    with. Build with ``[(specs, rng), ...]``, then ``run(num_steps)`` gives one result per scene.
+    """
+
+    def __init__(self, smap: SynthMap, scenes: list[tuple[list[VehicleSpec], np.random.Generator]]) -> None:
         self.smap = smap
-        self.specs = specs
-        self.rng = rng
+        self.specs = [sp for specs, _ in scenes for sp in specs]
+        self.rngs = [rng for _, rng in scenes]
+        self.bounds = np.cumsum([0] + [len(specs) for specs, _ in scenes])
+        self.scene = np.repeat(np.arange(len(scenes)), [len(specs) for specs, _ in scenes])
+        self.same = self.scene[:, None] == self.scene[None, :]
+        specs = self.specs
+        offset = self.bounds[self.scene]
         n = len(specs)
         self.n = n
         rmax = n + 12
@@ -157,7 +167,9 @@ class Simulation:
         self.CB1 = np.full((rmax, rmax), np.nan)
         self.CY = np.zeros((rmax, rmax), dtype=bool)
         self.any_conflict = False
-        self.rp = np.array([self._add_route(build_route(smap, sp.lanes)) for sp in specs], dtype=np.int64)
+        self.route_scene: list[int] = []
+        self.rp = np.array([self._add_route(cached_route(smap, tuple(sp.lanes)), int(self.scene[i]))
+                            for i, sp in enumerate(specs)], dtype=np.int64)
         self.r2 = np.full(n, -1, dtype=np.int64)
         self.s = np.array([sp.s0 for sp in specs])
         self.s2 = np.zeros(n)
@@ -179,13 +191,19 @@ class Simulation:
         self.tc = np.array([sp.crit_gap_s for sp in specs])
         self.sqrt_ab2 = 2.0 * np.sqrt(self.a_max * self.b)
         self.yield_to = np.array([sp.yield_to for sp in specs], dtype=np.int64)
+        self.yield_to = np.where(self.yield_to >= 0, self.yield_to + offset, -1)
+        self.lc_ahead_of = np.array([sp.lc_ahead_of for sp in specs], dtype=np.int64)
+        self.lc_ahead_of = np.where(self.lc_ahead_of >= 0, self.lc_ahead_of + offset, -1)
+        self.lc_behind_of = np.array([sp.lc_behind_of for sp in specs], dtype=np.int64)
+        self.lc_behind_of = np.where(self.lc_behind_of >= 0, self.lc_behind_of + offset, -1)
         self.committed = np.zeros((n, n), dtype=bool)
         self.cleared = np.zeros((n, n), dtype=bool)
         self.acc = np.zeros(n)
+        self.free_acc = np.zeros(n)
         self.t_s = 0.0
 
     # ------------------------------------------------------------------ routes
-    def _add_route(self, route: Route) -> int:
+    def _add_route(self, route: Route, scene: int) -> int:
         r = len(self.routes)
         if r >= self.RXY.shape[0]:
             self._grow()
@@ -211,7 +229,10 @@ class Simulation:
         self.routes.append(route)
         self.route_sets.append(lanes)
         self.route_partners.append(frozenset(partners))
+        self.route_scene.append(scene)
         for q in range(r):
+            if self.route_scene[q] != scene:
+                continue
             if self.route_partners[r] & self.route_sets[q]:
                 self._set_relation(r, q)
             if self.route_partners[q] & lanes:
@@ -288,7 +309,7 @@ class Simulation:
         v_e = self.v[ev]
         len_e = self.length[ev]
         gap = lon - es[:, None] - 0.5 * (len_e[:, None] + len_e[None, :])
-        valid = (lon > es[:, None]) & (gap < LOOKAHEAD_M) & (ev[:, None] != ev[None, :])
+        valid = (lon > es[:, None]) & (gap < LOOKAHEAD_M) & (ev[:, None] != ev[None, :]) & self.same[ev[:, None], ev]
         vo = v_e[:, None]
         s_star = self.s0[ev][:, None] + np.maximum(
             0.0, vo * self.T[ev][:, None] + vo * (vo - v_e[None, :]) / self.sqrt_ab2[ev][:, None]
@@ -307,6 +328,7 @@ class Simulation:
             term = np.maximum(term, y_term)
             v0 = np.minimum(v0, y_cap)
         free = (self.v / np.maximum(v0, 0.1)) ** 4
+        self.free_acc = self.a_max * (1.0 - free)
         return np.clip(self.a_max * (1.0 - free - term), -MAX_DECEL_MPS2, self.a_max)
 
     def _obstacle_term(self, gap: NDArrayF64) -> NDArrayF64:
@@ -384,12 +406,13 @@ class Simulation:
         return None
 
     # ------------------------------------------------------------------ lane changes
-    def _lane_changes(self, xy: NDArrayF64, heading: NDArrayF64) -> None:
+    def _lane_changes(self, xy: NDArrayF64, heading: NDArrayF64, free_acc: NDArrayF64) -> None:
         lanes = self.current_lanes()
-        for i in range(self.n):
+        # Only a vehicle held back by a leader (or with a mandatory change) can gain from a change.
+        eligible = (self.r2 < 0) & (self.t_s - self.lc_last_t >= 3.0) & (self.v >= 2.0) & (
+            (free_acc - self.acc > MOBIL_THRESHOLD_MPS2) | (self.mandatory != 0) | np.isin(lanes, self.smap.aux_lane_ids))
+        for i in np.flatnonzero(eligible).tolist():
             spec = self.specs[i]
-            if self.r2[i] >= 0 or self.t_s - self.lc_last_t[i] < 3.0 or self.v[i] < 2.0:
-                continue
             lane_id = int(lanes[i])
             meta = self.smap.meta[lane_id]
             if meta.kind not in (LaneKind.STREET, LaneKind.HIGHWAY, LaneKind.AUX):
@@ -415,6 +438,7 @@ class Simulation:
                     best = (score, side, target)
             if best is not None:
                 self._start_lane_change(i, lane_id, best[2], xy)
+                xy, heading = self._pose()
 
     def _dist_to_connector(self, i: int) -> float:
         r = int(self.rp[i])
@@ -435,7 +459,7 @@ class Simulation:
         lon = rel @ t
         lat = rel @ nrm
         lane_w = 3.65
-        others = np.arange(self.n) != i
+        others = self.same[i] & (np.arange(self.n) != i)
         in_target = others & (np.abs(lat - side * lane_w) < 1.7)
         in_current = others & (np.abs(lat) < 1.7)
         half = 0.5 * self.length
@@ -464,9 +488,10 @@ class Simulation:
             return None
         if new_foll >= 0 and gap(new_foll, i) < 1.0:
             return None
-        if spec.lc_ahead_of >= 0 and not (in_target[spec.lc_ahead_of] and lon[spec.lc_ahead_of] < 0):
+        ahead_of, behind_of = int(self.lc_ahead_of[i]), int(self.lc_behind_of[i])
+        if ahead_of >= 0 and not (in_target[ahead_of] and lon[ahead_of] < 0):
             return None
-        if spec.lc_behind_of >= 0 and lon[spec.lc_behind_of] <= 0:
+        if behind_of >= 0 and lon[behind_of] <= 0:
             return None
         a_i_new = (
             _idm_scalar(float(self.v[i]), float(self.v[new_lead]), gap(i, new_lead), spec, v0_i)
@@ -500,8 +525,9 @@ class Simulation:
         u_new = u * self.smap.lengths_m[lane_to] / self.smap.lengths_m[lane_from]
         passed = sum(1 for lid in old.lanes[:k] if self.smap.meta[lid].kind is LaneKind.CONNECTOR)
         min_len = u_new + float(self.v_des[i]) * 6.0 + 40.0
-        new_lanes = extend_lanes(self.smap, [lane_to], min_len, spec.turns[passed:], self.rng, spec.take_exits)
-        r_new = self._add_route(build_route(self.smap, new_lanes))
+        rng = self.rngs[int(self.scene[i])]
+        new_lanes = extend_lanes(self.smap, [lane_to], min_len, spec.turns[passed:], rng, spec.take_exits)
+        r_new = self._add_route(cached_route(self.smap, tuple(new_lanes)), int(self.scene[i]))
         kk = min(int(u_new / ROUTE_DS_M), _MAX_ROUTE_POINTS - 2)
         h = self.RH[r_new, kk]
         p_new = self.RXY[r_new, kk] + (u_new / ROUTE_DS_M - kk) * (self.RXY[r_new, kk + 1] - self.RXY[r_new, kk])
@@ -524,7 +550,7 @@ class Simulation:
         self._lc_events.append((i, lane_from, lane_to))
 
     # ------------------------------------------------------------------ run
-    def run(self, num_steps: int) -> SimResult:
+    def run(self, num_steps: int) -> list[SimResult]:
         n = self.n
         out_xy = np.zeros((n, num_steps, 2))
         out_h = np.zeros((n, num_steps))
@@ -547,7 +573,7 @@ class Simulation:
                 break
             if step % MOBIL_EVERY == 0 and step > 0:
                 self._lc_events = []
-                self._lane_changes(xy, h)
+                self._lane_changes(xy, h, self.free_acc)
                 for i, a, b in self._lc_events:
                     if lc_step[i] < 0:
                         lc_step[i], lc_from[i], lc_to[i] = step, a, b
@@ -572,4 +598,8 @@ class Simulation:
                 self.r2[done] = -1
                 self.d[done] = 0.0
         out_acc[:, -1] = out_acc[:, -2]
-        return SimResult(out_xy, out_h, out_v, out_lane, out_s, lc_step, lc_from, lc_to, out_acc)
+        return [
+            SimResult(out_xy[a:b], out_h[a:b], out_v[a:b], out_lane[a:b], out_s[a:b], lc_step[a:b], lc_from[a:b],
+                      lc_to[a:b], out_acc[a:b])
+            for a, b in zip(self.bounds[:-1].tolist(), self.bounds[1:].tolist(), strict=True)
+        ]

@@ -37,6 +37,12 @@ OTHER_COLOR: Final = "#555555"
 LABEL: Final = {"agent_a": "A", "agent_b": "B"}
 MARGIN_M: Final = 6.0
 MIN_HALF_SPAN_M: Final = 20.0
+PANEL_HEIGHT_IN: Final = 8.0
+MAX_PANEL_WIDTH_IN: Final = 6.5
+MIN_ASPECT: Final = 0.45
+"""Panels are at least this wide for their height (long highway scenes become tall, narrow panels) ..."""
+MAX_ASPECT: Final = 1.25
+"""... and at most this wide."""
 LANE_FRAME_FACTOR: Final = 1.3
 """Lane points count for the panel's extent up to this factor times the farthest agent point ..."""
 MIN_LANE_FRAME_M: Final = 40.0
@@ -200,12 +206,9 @@ def _draw_panel(ax: Axes, me: _Agent, other: _Agent, dims: StoreDims, prediction
         near = lane[np.linalg.norm(lane, axis=1) <= reach]
         if len(near):
             pts = np.vstack([pts, near])
-    lo, hi = pts.min(axis=0), pts.max(axis=0)
-    center = (lo + hi) / 2
-    half = max(float((hi - lo).max()) / 2 + MARGIN_M, MIN_HALF_SPAN_M)
-    ax.set_xlim(center[0] - half, center[0] + half)
-    ax.set_ylim(center[1] - half, center[1] + half)
-    ax.set_aspect("equal", adjustable="box")
+    lo, hi = pts.min(axis=0) - MARGIN_M, pts.max(axis=0) + MARGIN_M
+    ax.set_xlim(lo[0], hi[0])
+    ax.set_ylim(lo[1], hi[1])
     ax.grid(True, color="#dddddd", lw=0.6, zorder=0)
     ax.set_xlabel(f"x (m), {LABEL[me.role]}'s frame")
     ax.set_ylabel(f"y (m), {LABEL[me.role]}'s heading")
@@ -259,6 +262,36 @@ def _legend_handles(with_predictions: bool) -> list[Line2D]:
     return handles
 
 
+def _layout(fig: plt.Figure, axes: list[Axes], with_predictions: bool) -> None:
+    """Equal metres on both axes of both panels, one common panel shape, legend in a column on the right.
+
+    Each panel's limits are widened (never cut) to the common aspect ``width / height`` in
+    [MIN_ASPECT, MAX_ASPECT]; panels are PANEL_HEIGHT_IN tall and as wide as that aspect makes them.
+    """
+    spans = [(ax.get_xlim(), ax.get_ylim()) for ax in axes]
+    aspects = [(x[1] - x[0]) / (y[1] - y[0]) for x, y in spans]
+    heights = [max(y[1] - y[0], 2 * MIN_HALF_SPAN_M) for _, y in spans]
+    aspect = min(max(max(aspects), MIN_ASPECT), MAX_ASPECT)
+    for ax, (x, y), h in zip(axes, spans, heights, strict=True):
+        h = max(h, (x[1] - x[0]) / aspect)
+        w = aspect * h
+        cx, cy = (x[0] + x[1]) / 2, (y[0] + y[1]) / 2
+        ax.set_xlim(cx - w / 2, cx + w / 2)
+        ax.set_ylim(cy - h / 2, cy + h / 2)
+        ax.set_aspect("equal", adjustable="box")
+    panel_w = min(aspect * PANEL_HEIGHT_IN, MAX_PANEL_WIDTH_IN)
+    panel_h = panel_w / aspect
+    left, gap, legend_w, bottom, top = 0.8, 0.9, 3.1, 0.7, 1.25
+    fig_w = left + 2 * panel_w + gap + legend_w
+    fig_h = bottom + panel_h + top
+    fig.set_size_inches(fig_w, fig_h)
+    for i, ax in enumerate(axes):
+        x0 = left + i * (panel_w + gap)
+        ax.set_position((x0 / fig_w, bottom / fig_h, panel_w / fig_w, panel_h / fig_h))
+    fig.legend(handles=_legend_handles(with_predictions), loc="center left",
+               bbox_to_anchor=((left + 2 * panel_w + gap + 0.25) / fig_w, 0.5), fontsize=9, frameon=False)
+
+
 def plot_sample(row: Mapping[str, Any], dims: StoreDims, out: Path | str,
                 predictions: PredictedPairs | None = None, dpi: int = 130) -> Path:
     """Draw the decoded sample ``row`` (``decode_batch`` output, leading axis 1) to the PNG ``out``.
@@ -269,10 +302,12 @@ def plot_sample(row: Mapping[str, Any], dims: StoreDims, out: Path | str,
     a, b = _Agent.of(row, "agent_a"), _Agent.of(row, "agent_b")
     sid = row["sample_id"]
     sample_id = str(sid[0] if isinstance(sid, np.ndarray) else sid)
-    fig, axes = plt.subplots(1, 2, figsize=(15, 8.2))
+    fig = plt.figure()
+    axes = [fig.add_subplot(1, 2, 1), fig.add_subplot(1, 2, 2)]
     try:
         _draw_panel(axes[0], a, b, dims, predictions)
         _draw_panel(axes[1], b, a, dims, predictions)
+        _layout(fig, axes, with_predictions=predictions is not None)
         extra = []
         for key in ("dataset", "split", "interaction", "relation"):
             if key in row:
@@ -284,9 +319,6 @@ def plot_sample(row: Mapping[str, Any], dims: StoreDims, out: Path | str,
         if predictions is not None:
             extra.append(f"{n_pred} predicted pairs, opacity by score")
         fig.suptitle(f"sample {sample_id}" + (f"\n{', '.join(extra)}" if extra else ""), fontsize=12)
-        fig.legend(handles=_legend_handles(predictions is not None), loc="lower center",
-                   ncol=6 if predictions is not None else 5, fontsize=9, frameon=False)
-        fig.subplots_adjust(left=0.05, right=0.98, top=0.86, bottom=0.17, wspace=0.18)
         out = Path(out)
         out.parent.mkdir(parents=True, exist_ok=True)
         fig.savefig(out, dpi=dpi)

@@ -11,12 +11,15 @@ matplotlib.use("Agg")
 
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
+from matplotlib.ticker import MaxNLocator  # noqa: E402
 
 from cgtp_data.store.stats import Histogram, StoreStats  # noqa: E402
 from cgtp_data.viz.sample_plot import COLOR, LABEL  # noqa: E402
 
 TARGET_BINS: Final = 60
 """Fine histograms are merged into about this many bars for display."""
+MAX_BAR_VALUES: Final = 40
+"""Counts with at most this many distinct values are drawn as side-by-side bars, one per value."""
 
 
 def _display_bins(hists: list[Histogram]) -> tuple[np.ndarray, list[np.ndarray]]:
@@ -29,7 +32,7 @@ def _display_bins(hists: list[Histogram]) -> tuple[np.ndarray, list[np.ndarray]]
     if not occupied.size:
         return np.array([h0.lo, h0.lo + h0.width]), [np.zeros(1, dtype=np.int64) for _ in hists]
     first, last = int(occupied[0]), int(occupied[-1]) + 1
-    step = 1 if h0.integer else max(1, int(np.ceil((last - first) / TARGET_BINS)))
+    step = 1 if h0.integer and last - first <= MAX_BAR_VALUES else max(1, int(np.ceil((last - first) / TARGET_BINS)))
     first -= first % step
     out = []
     for h in hists:
@@ -63,9 +66,16 @@ def plot_store_stats(stats: StoreStats, out_dir: Path | str, prefix: str = "stat
                 label += ")"
                 if name == "valid_lanes" and s.fallback_rate is not None:
                     label += f", fallback {100 * s.fallback_rate:.1f}%"
-                ax.stairs(counts, edges, color=COLOR.get(role), lw=1.8, label=label,
-                          fill=True, alpha=0.25 if role != roles[0] else 0.35)
-                ax.stairs(counts, edges, color=COLOR.get(role), lw=1.8)
+                if h.integer and len(counts) <= MAX_BAR_VALUES:
+                    k = roles.index(role)
+                    width = 0.8 / len(roles)
+                    centers = (edges[:-1] + edges[1:]) / 2 + (k - (len(roles) - 1) / 2) * width
+                    ax.bar(centers, counts, width=width, color=COLOR.get(role), alpha=0.8, label=label)
+                    ax.xaxis.set_major_locator(MaxNLocator(integer=True))
+                else:
+                    ax.stairs(counts, edges, color=COLOR.get(role), lw=1.8, label=label,
+                              fill=True, alpha=0.25 if role != roles[0] else 0.35)
+                    ax.stairs(counts, edges, color=COLOR.get(role), lw=1.8)
             unit = f" ({h0.unit})" if h0.unit else ""
             ax.set_xlabel(f"{h0.name}{unit}")
             ax.set_ylabel("samples")

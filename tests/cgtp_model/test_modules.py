@@ -90,24 +90,30 @@ def test_conditional_head_reacts_to_the_query(batch: PairBatch) -> None:
 
     # Untrained, the query shifts every candidate's logit almost equally (tiny effect, but not none).
     assert not torch.equal(dist(near), dist(far))
-    # Fit the conditional head to "B's goal is the candidate nearest to A's goal" for random queries.
-    opt = torch.optim.Adam(cgp.b_seg.parameters(), lr=1e-2)
-    for _ in range(150):
-        lane = torch.randint(0, 2, (6, 1)).float()
-        query = torch.stack([-3.5 * lane, torch.rand(6, 1) * 18.0], dim=-1)
-        target = torch.cdist(query, b.goal_xy)[:, 0].masked_fill(~b.goal_valid, 1e9).argmin(-1)
-        lp = cgp.log_prob(cgp.b_seg, enc_b, b.goal_xy, b.goal_valid, query)[:, 0]
-        loss = -lp.gather(1, target[:, None]).mean()
+    # Teach the conditional head two situations: A's goal near (B should stop early in its own lane)
+    # and A's goal far ahead in the other lane (B should go far, in that lane). Same scenes, only the
+    # query differs, so only the query can tell them apart.
+    target_near = 8  # lane 0, 4 m ahead
+    target_far = TINY_DIMS.goals_per_lane + 32  # lane 1, 16 m ahead
+    queries = torch.cat([near, far])
+    targets = torch.tensor([target_near] * 6 + [target_far] * 6)
+    enc2 = type(enc_b)(*(torch.cat([t, t]) for t in (enc_b.history_feature, enc_b.lane_node_feature,
+                                                      enc_b.lane_feature)), enc_b.goal_node_index)
+    goals2, valid2 = torch.cat([b.goal_xy, b.goal_xy]), torch.cat([b.goal_valid, b.goal_valid])
+    opt = torch.optim.Adam(cgp.b_seg.parameters(), lr=3e-3)
+    for _ in range(120):
+        lp = cgp.log_prob(cgp.b_seg, enc2, goals2, valid2, queries)[:, 0]
+        loss = -lp.gather(1, targets[:, None]).mean()
         opt.zero_grad()
         loss.backward()
         opt.step()
     with torch.no_grad():
         p_near, p_far = dist(near), dist(far)
     assert (0.5 * (p_near - p_far).abs().sum(-1) > 0.5).all()
-    best_near = b.goal_xy[torch.arange(6), p_near.argmax(-1)]
-    best_far = b.goal_xy[torch.arange(6), p_far.argmax(-1)]
-    assert (torch.linalg.vector_norm(best_near - near[:, 0], dim=-1) < 2.0).all()
-    assert (torch.linalg.vector_norm(best_far - far[:, 0], dim=-1) < 2.0).all()
+    rows = torch.arange(6)
+    for p, target in ((p_near, target_near), (p_far, target_far)):
+        best = b.goal_xy[rows, p.argmax(-1)]
+        assert (torch.linalg.vector_norm(best - b.goal_xy[rows, target], dim=-1) <= 1.0).all()
     # The marginal head has no query input at all.
     tnt = CGPNet(96, conditional=False)
     with pytest.raises(ValueError):
