@@ -41,7 +41,7 @@ MOBIL_THRESHOLD_MPS2: Final = 0.3
 KEEP_RIGHT_BIAS_MPS2: Final = 0.15
 LOOKAHEAD_M: Final = 150.0
 _MAX_ROUTE_POINTS: Final = 800
-_MAX_LOCAL_LANES: Final = 600
+_MAX_LOCAL_LANES: Final = 1024
 
 
 @dataclass
@@ -139,12 +139,11 @@ class Simulation:
         self.rngs = [rng for _, rng in scenes]
         self.bounds = np.cumsum([0] + [len(specs) for specs, _ in scenes])
         self.scene = np.repeat(np.arange(len(scenes)), [len(specs) for specs, _ in scenes])
-        self.same = self.scene[:, None] == self.scene[None, :]
         specs = self.specs
         offset = self.bounds[self.scene]
         n = len(specs)
         self.n = n
-        rmax = n + 12
+        rmax = n + 4 + n // 4
         self.routes: list[Route] = []
         self.route_sets: list[frozenset[int]] = []
         self.route_partners: list[frozenset[int]] = []
@@ -196,8 +195,15 @@ class Simulation:
         self.lc_ahead_of = np.where(self.lc_ahead_of >= 0, self.lc_ahead_of + offset, -1)
         self.lc_behind_of = np.array([sp.lc_behind_of for sp in specs], dtype=np.int64)
         self.lc_behind_of = np.where(self.lc_behind_of >= 0, self.lc_behind_of + offset, -1)
-        self.committed = np.zeros((n, n), dtype=bool)
-        self.cleared = np.zeros((n, n), dtype=bool)
+        self._arange = np.arange(n)
+        self.vp_i, self.vp_j, self.vp_start = self._pairs(self._arange)
+        pair_index = {(a, b): k for k, (a, b) in enumerate(zip(self.vp_i.tolist(), self.vp_j.tolist(), strict=True))}
+        self.vp_rev = np.array([pair_index[(b, a)] for a, b in zip(self.vp_i.tolist(), self.vp_j.tolist(),
+                                                                     strict=True)], dtype=np.int64)
+        self._entry_key: tuple[int, ...] = ()
+        self._entry_pairs = (self.vp_i, self.vp_j, self.vp_start)
+        self.committed = np.zeros(len(self.vp_i), dtype=bool)  # (i yields to j) i has committed to go
+        self.cleared = np.zeros(len(self.vp_i), dtype=bool)  # j has left the conflict zone with i
         self.acc = np.zeros(n)
         self.free_acc = np.zeros(n)
         self.t_s = 0.0
@@ -219,6 +225,8 @@ class Simulation:
         self.RST[r, :nl] = route.starts[:nl]
         for i, lid in enumerate(route.lanes[:nl]):
             k = self.local.setdefault(lid, len(self.local))
+            if k >= self.RS.shape[1]:
+                self.RS = np.concatenate([self.RS, np.full_like(self.RS, np.nan)], axis=1)
             self.RLL[r, i] = k
             self.RLID[r, i] = lid
             self.RS[r, k] = route.starts[i]
@@ -248,7 +256,7 @@ class Simulation:
             self.any_conflict = True
 
     def _grow(self) -> None:
-        extra = 12
+        extra = max(12, self.RXY.shape[0] // 2)
         for name in ("RXY", "RH", "RENV", "RLEN", "RST", "RLL", "RLID", "RS"):
             arr = getattr(self, name)
             pad = np.full((extra, *arr.shape[1:]), np.inf if name == "RST" else (np.nan if name == "RS" else 0),
@@ -287,35 +295,59 @@ class Simulation:
         return xy, h
 
     # ------------------------------------------------------------------ one step
+    def _pairs(self, veh: NDArrayI64) -> tuple[NDArrayI64, NDArrayI64, NDArrayI64]:
+        """All (observer, other) index pairs of entries ``veh`` within a scene, other vehicle only.
+
+        Returns:
+            (P,) observer and (P,) other entry indices, sorted by observer, and (E,) the first pair
+            of each observer (for ``reduceat``; every entry has at least one pair: scenes hold A and B).
+        """
+        scene_e = self.scene[veh]
+        po, pe = [], []
+        for k in range(len(self.rngs)):
+            idx = np.flatnonzero(scene_e == k)
+            o, e = np.meshgrid(idx, idx, indexing="ij")
+            keep = veh[o] != veh[e]
+            po.append(o[keep])
+            pe.append(e[keep])
+        o_all, e_all = np.concatenate(po), np.concatenate(pe)
+        order = np.argsort(o_all, kind="stable")
+        o_all, e_all = o_all[order], e_all[order]
+        starts = np.searchsorted(o_all, np.arange(len(veh)))
+        return o_all, e_all, starts
+
     def _accelerations(self, xy: NDArrayF64, heading: NDArrayF64) -> NDArrayF64:
         n = self.n
-        ar = np.arange(n)
         sec = np.flatnonzero((self.r2 >= 0) & (np.abs(self.d) > LC_OCCUPY_M))
         if sec.size:
-            ev = np.concatenate([ar, sec])
+            ev = np.concatenate([np.arange(n), sec])
             er = np.concatenate([self.rp, self.r2[sec]])
             es = np.concatenate([self.s, self.s2[sec]])
+            key = tuple(sec.tolist())
+            if key != self._entry_key:
+                self._entry_pairs = self._pairs(ev)
+                self._entry_key = key
+            po, pe, starts = self._entry_pairs
         else:
-            ev, er, es = ar, self.rp, self.s
+            ev, er, es = self._arange, self.rp, self.s
+            po, pe, starts = self.vp_i, self.vp_j, self.vp_start
         li = self._lane_index(er, es)
         ln = self.RLL[er, li]
         u = es - self.RST[er, li]
-        ro, rc = er[:, None], er[None, :]
-        lon = self.RS[ro, ln[None, :]] + u[None, :]
+        ro, rc = er[po], er[pe]
+        so, se = es[po], es[pe]
+        lon = self.RS[ro, ln[pe]] + u[pe]
         flo = self.FLO[ro, rc]
-        vf = (es[None, :] >= flo) & (es[None, :] <= self.FHI[ro, rc])
+        vf = (se >= flo) & (se <= self.FHI[ro, rc])
         if vf.any():
-            lon = np.where(np.isnan(lon) & vf, es[None, :] + self.FOFF[ro, rc], lon)
-        v_e = self.v[ev]
-        len_e = self.length[ev]
-        gap = lon - es[:, None] - 0.5 * (len_e[:, None] + len_e[None, :])
-        valid = (lon > es[:, None]) & (gap < LOOKAHEAD_M) & (ev[:, None] != ev[None, :]) & self.same[ev[:, None], ev]
-        vo = v_e[:, None]
-        s_star = self.s0[ev][:, None] + np.maximum(
-            0.0, vo * self.T[ev][:, None] + vo * (vo - v_e[None, :]) / self.sqrt_ab2[ev][:, None]
-        )
+            lon = np.where(np.isnan(lon) & vf, se + self.FOFF[ro, rc], lon)
+        vo_i, ve_i = ev[po], ev[pe]
+        gap = lon - so - 0.5 * (self.length[vo_i] + self.length[ve_i])
+        valid = (lon > so) & (gap < LOOKAHEAD_M)
+        vo = self.v[vo_i]
+        s_star = self.s0[vo_i] + np.maximum(0.0, vo * self.T[vo_i] + vo * (vo - self.v[ve_i]) / self.sqrt_ab2[vo_i])
         term_pair = np.where(valid, (s_star / np.maximum(gap, 0.2)) ** 2, 0.0)
-        term_e = term_pair.max(axis=1)
+        term_e = np.maximum.reduceat(term_pair, starts)
         term = term_e[:n].copy()
         if sec.size:
             np.maximum.at(term, sec, term_e[n:])
@@ -337,32 +369,33 @@ class Simulation:
         return np.where(np.isfinite(gap), (s_star / np.maximum(gap, 0.2)) ** 2, 0.0)
 
     def _conflict_term(self) -> NDArrayF64:
-        rp = self.rp
-        ro, rc = rp[:, None], rp[None, :]
-        a0, a1, b0, b1 = self.CA0[ro, rc], self.CA1[ro, rc], self.CB0[ro, rc], self.CB1[ro, rc]
+        i, j = self.vp_i, self.vp_j
+        ri, rj = self.rp[i], self.rp[j]
+        a0 = self.CA0[ri, rj]
         has = ~np.isnan(a0)
         if not has.any():
             return np.zeros(self.n)
-        yields = self.CY[ro, rc] & has
+        a1, b0, b1 = self.CA1[ri, rj], self.CB0[ri, rj], self.CB1[ri, rj]
+        yields = self.CY[ri, rj] & has
         half = 0.5 * self.length
         front, rear = self.s + half, self.s - half
-        self.cleared |= has & (rear[None, :] > b1)
-        inside_j = has & (front[None, :] > b0) & ~self.cleared
-        t_j = np.maximum(b0 - front[None, :], 0.0) / np.maximum(self.v[None, :], 0.5)
-        dist_clear = np.maximum(a1 - rear[:, None], 0.0)
-        a = self.a_max[:, None]
-        vi = self.v[:, None]
+        self.cleared |= has & (rear[j] > b1)
+        inside_j = has & (front[j] > b0) & ~self.cleared
+        t_j = np.maximum(b0 - front[j], 0.0) / np.maximum(self.v[j], 0.5)
+        dist_clear = np.maximum(a1 - rear[i], 0.0)
+        a = self.a_max[i]
+        vi = self.v[i]
         t_clear = (-vi + np.sqrt(vi * vi + 2.0 * a * dist_clear)) / a
-        gap_ok = (t_j > np.maximum(self.tc[:, None], t_clear + 1.5)) & ~inside_j
-        before = front[:, None] < a0 + 0.5
+        gap_ok = (t_j > np.maximum(self.tc[i], t_clear + 1.5)) & ~inside_j
+        before = front[i] < a0 + 0.5
         waiting = yields & ~self.cleared & ~self.committed & before
-        near = (a0 - front[:, None]) < (vi * vi) / (2.0 * self.b[:, None]) + 4.0
+        near = (a0 - front[i]) < (vi * vi) / (2.0 * self.b[i]) + 4.0
         commit_now = waiting & gap_ok & near
         self.committed |= commit_now | (yields & ~before & ~self.cleared)
         stop = waiting & ~gap_ok
-        prio = has & ~yields & self.committed.T & (rear[None, :] < b1) & before
-        obstacle = np.where(stop | prio, a0 - 1.0 - front[:, None], np.inf)
-        return self._obstacle_term(obstacle.min(axis=1))
+        prio = has & ~yields & self.committed[self.vp_rev] & (rear[j] < b1) & before
+        obstacle = np.where(stop | prio, a0 - 1.0 - front[i], np.inf)
+        return self._obstacle_term(np.minimum.reduceat(obstacle, self.vp_start))
 
     def _yield_term(self) -> tuple[NDArrayF64, NDArrayF64]:
         """Forced order at a highway merge: i lets ``yield_to[i]`` pass before it merges.
@@ -459,7 +492,8 @@ class Simulation:
         lon = rel @ t
         lat = rel @ nrm
         lane_w = 3.65
-        others = self.same[i] & (np.arange(self.n) != i)
+        others = self.scene == self.scene[i]
+        others[i] = False
         in_target = others & (np.abs(lat - side * lane_w) < 1.7)
         in_current = others & (np.abs(lat) < 1.7)
         half = 0.5 * self.length
@@ -543,10 +577,9 @@ class Simulation:
         self.lc_last_t[i] = self.t_s
         self.lc_count[i] += 1
         self.mandatory[i] = 0
-        self.committed[i, :] = False
-        self.cleared[i, :] = False
-        self.cleared[:, i] = False
-        self.committed[:, i] = False
+        involved = (self.vp_i == i) | (self.vp_j == i)
+        self.committed[involved] = False
+        self.cleared[involved] = False
         self._lc_events.append((i, lane_from, lane_to))
 
     # ------------------------------------------------------------------ run

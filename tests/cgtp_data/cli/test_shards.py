@@ -202,3 +202,18 @@ def test_console_script_smoke(store: Path) -> None:
     assert "OK: no problems found" in done.stdout
     bad = subprocess.run([str(exe), "ls", str(store), "--nope"], capture_output=True, text=True, timeout=120)
     assert bad.returncode == 2 and "unrecognized arguments" in bad.stderr
+
+
+@pytest.mark.unit
+@pytest.mark.parametrize(
+    ("reason", "source", "pattern"),
+    [("/raw/data/11.csv: no AV track (OBJECT_TYPE == 'AV')", "data/11.csv",
+      "<file>: no AV track (OBJECT_TYPE == <value>)"),
+     ("a.csv: 15 distinct timestamps, fewer than 20", "a.csv", "<file>: <n> distinct timestamps, fewer than <n>"),
+     ("map m_12.xml truncated", "x.csv", "map <file> truncated")],
+    ids=["prefixed-path-and-quote", "numbers", "other-file"],
+)
+def test_reason_pattern_groups_messages_that_differ_only_in_values(reason: str, source: str, pattern: str) -> None:
+    from cgtp_data.store.inspect import reason_pattern
+
+    assert reason_pattern(reason, source) == pattern
