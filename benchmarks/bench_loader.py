@@ -4,7 +4,8 @@
 
 Without --shards it builds a store of ``--samples`` synthetic samples at the paper's dims
 (T_obs 20, T_fut 30, O 14, P 6, G 200) with the test store builder, in a temporary directory.
-Lane-segment ids are not read (training does not need them). "workers 0" reads in the main process (one core); per-core figures divide by max(1, workers).
+Lane-segment ids are not read (training does not need them). "workers 0" reads in the main
+process (one core); per-core figures divide by max(1, workers).
 """
 
 from __future__ import annotations

@@ -25,7 +25,6 @@ from cgtp_model.data import StoreDataset  # noqa: E402
 from cgtp_model.losses import compute_losses  # noqa: E402
 from cgtp_model.model import build_model  # noqa: E402
 
-
 PAPER_DIMS = StoreDims(t_obs=20, t_fut=30, num_others=14, num_lanes=6, goals_per_lane=200, goal_spacing_m=0.5)
 
 
@@ -47,7 +46,7 @@ def bench(store: Path, model_name: str, batch_size: int, steps: int, device: tor
         if device.type == "cuda":
             torch.cuda.synchronize()
         t0 = time.perf_counter()
-        with torch.autocast("cuda", dtype=torch.bfloat16, enabled=amp and device.type == "cuda"):
+        with torch.autocast(device.type, dtype=torch.bfloat16, enabled=amp):
             out = model(batch)
         loss = compute_losses(out, batch, cfg.loss).total
         opt.zero_grad()
@@ -68,7 +67,7 @@ def main() -> None:
     p.add_argument("--steps", type=int, default=5)
     p.add_argument("--threads", type=int, default=None, help="torch.set_num_threads (default: torch's)")
     p.add_argument("--device", default="cpu")
-    p.add_argument("--amp", action="store_true", help="bfloat16 autocast (CUDA)")
+    p.add_argument("--amp", action="store_true", help="bfloat16 autocast (CUDA, or CPU with avx512_bf16/AMX)")
     args = p.parse_args()
     if args.threads:
         torch.set_num_threads(args.threads)

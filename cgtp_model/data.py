@@ -284,6 +284,35 @@ def _collate(arrays: dict[str, np.ndarray], dims: StoreDims) -> PairBatch:
     )
 
 
+def pack_batch(batch: PairBatch) -> PairBatch:
+    """The same batch with all tensors as views of one buffer per dtype.
+
+    A DataLoader worker sends every tensor storage through its own shared-memory segment; packing
+    cuts that from ~34 storages per batch to 4, which is most of the cost of moving a batch between
+    processes.
+    """
+    tensors: list[tuple[str, str, torch.Tensor]] = []
+    for side, block in (("a", batch.a), ("b", batch.b)):
+        tensors.extend((side, f.name, getattr(block, f.name)) for f in fields(block))
+    tensors.append(("", "has_future", batch.has_future))
+    tensors.append(("", "is_junction", batch.is_junction))
+    by_dtype: dict[torch.dtype, list[int]] = {}
+    for i, (_, _, t) in enumerate(tensors):
+        by_dtype.setdefault(t.dtype, []).append(i)
+    packed: list[torch.Tensor] = [t for _, _, t in tensors]
+    for indices in by_dtype.values():
+        flat = torch.cat([tensors[i][2].reshape(-1) for i in indices])
+        offset = 0
+        for i in indices:
+            t = tensors[i][2]
+            packed[i] = flat[offset : offset + t.numel()].view(t.shape)
+            offset += t.numel()
+    values = {(side, name): packed[i] for i, (side, name, _) in enumerate(tensors)}
+    a = AgentBatch(**{f.name: values[("a", f.name)] for f in fields(AgentBatch)})
+    b = AgentBatch(**{f.name: values[("b", f.name)] for f in fields(AgentBatch)})
+    return PairBatch(a, b, values[("", "has_future")], values[("", "is_junction")], batch.sample_id)
+
+
 def _concat(parts: Sequence[dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
     if len(parts) == 1:
         return parts[0]
@@ -376,6 +405,10 @@ class StoreDataset(IterableDataset[PairBatch]):
         num_consumers = self.world_size * num_workers
         units = self.consumer_units(consumer, num_consumers)
         rng = np.random.default_rng([self.seed, self.epoch, consumer, 0xB0FF])
+        for batch in self._batches(units, rng):
+            yield pack_batch(batch) if worker is not None else batch
+
+    def _batches(self, units: list[tuple[str, int, int]], rng: np.random.Generator) -> Iterator[PairBatch]:
         pool: list[dict[str, np.ndarray]] = []
         pooled = 0
         for path, row_group, _ in units:

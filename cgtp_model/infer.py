@@ -108,7 +108,8 @@ class PredictionAccumulator:
         top = pred.score.argmax(dim=1)
         rows = torch.arange(len(batch), device=top.device)
         end_a = pred.traj_a[rows, top, -1]
-        end_b_in_a = frame_transform(b.world_to_agent, a.world_to_agent).apply(pred.traj_b[rows, top, -1][:, None])[:, 0]
+        b_to_a = frame_transform(b.world_to_agent, a.world_to_agent)
+        end_b_in_a = b_to_a.apply(pred.traj_b[rows, top, -1][:, None])[:, 0]
         has_ids = bool((a.goal_lane_segment_id >= 0).any())
         self._add("has_lane_ids", np.array([has_ids] * len(batch)))
         if has_ids:
@@ -234,10 +235,13 @@ def run_inference(predictor: Predictor, store: Path | str, config: InferConfig, 
     acc = PredictionAccumulator(dataset.dims.goals_per_lane, dataset.dims.goal_spacing_m)
     loader = make_loader(dataset)
     total = sum(u[2] for u in dataset.epoch_units())
+    autocast = torch.autocast(device.type, dtype=torch.bfloat16, enabled=config.amp)
     with torch.no_grad(), tqdm(total=total, desc="predict", unit="sample", disable=not progress) as bar:
         for batch in loader:
             batch = batch.to(device)
-            acc.add(batch, predict_batch(predictor, batch, config))
+            with autocast:
+                pred = predict_batch(predictor, batch, config)
+            acc.add(batch, pred)
             bar.update(len(batch))
     return acc
 

@@ -25,6 +25,7 @@ the environment, the loader splits row groups across ranks, uneven ends are hand
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import csv
 import json
 import logging
@@ -100,7 +101,7 @@ def checkpoint_dir(out_dir: Path) -> Path:
 
 # --------------------------------------------------------------------------- RNG state as tensors
 def _rng_state() -> dict[str, Any]:
-    np_state = np.random.get_state()
+    np_state: tuple[Any, ...] = tuple(np.random.get_state())
     state: dict[str, Any] = {
         "torch": torch.get_rng_state(),
         "numpy_keys": torch.from_numpy(np.asarray(np_state[1], dtype=np.int64)),
@@ -213,8 +214,9 @@ class _Meter:
 
 
 def _autocast(device: torch.device, enabled: bool) -> contextlib.AbstractContextManager[Any]:
-    if enabled and device.type == "cuda":
-        return torch.autocast("cuda", dtype=torch.bfloat16)
+    """bfloat16 autocast on CUDA and CPU (fast on CPUs with avx512_bf16 / AMX); output layers stay float32."""
+    if enabled:
+        return torch.autocast(device.type, dtype=torch.bfloat16)
     return contextlib.nullcontext()
 
 
@@ -261,8 +263,8 @@ def validate(model: CGTPModel, store: Path, config: RunConfig, device: torch.dev
                 out = model(batch)
             meter.add(compute_losses(out, batch, config.loss), len(batch))
     row: dict[str, float] = meter.means("val_")
-    acc = run_inference(model, store, config.infer.__class__(num_pairs=25, batch_size=config.infer.batch_size),
-                        device, limit_units=limit_units, progress=progress)
+    infer = dataclasses.replace(config.infer, num_pairs=25, amp=config.infer.amp or config.train.amp)
+    acc = run_inference(model, store, infer, device, limit_units=limit_units, progress=progress)
     metrics = compute_metrics(acc.arrays())
     if "joint" in metrics:
         row.update({"val_minADE": metrics["joint"]["minADE"], "val_minFDE": metrics["joint"]["minFDE"],

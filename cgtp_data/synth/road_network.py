@@ -326,7 +326,7 @@ def _polyline(p0: NDArrayF64, p1: NDArrayF64, n: int = POINTS_PER_SEGMENT) -> ND
 def _bezier(p0: NDArrayF64, d0: NDArrayF64, p3: NDArrayF64, d3: NDArrayF64, n: int) -> NDArrayF64:
     """Cubic Bezier from ``p0`` leaving along ``d0`` to ``p3`` arriving along ``d3`` (unit vectors)."""
     chord = float(np.hypot(*(p3 - p0)))
-    k = 0.55 * chord if abs(float(np.cross(d0, d3))) > 0.5 else chord / 3.0
+    k = 0.55 * chord if abs(float(d0[0] * d3[1] - d0[1] * d3[0])) > 0.5 else chord / 3.0
     p1, p2 = p0 + k * d0, p3 - k * d3
     t = np.linspace(0.0, 1.0, n)[:, None]
     return ((1 - t) ** 3) * p0 + 3 * ((1 - t) ** 2) * t * p1 + 3 * (1 - t) * t * t * p2 + t**3 * p3
@@ -405,7 +405,7 @@ def build_map(size: MapSize) -> SynthMap:
                     off = -(k + 0.5) * LANE_WIDTH_M * n
                     p0 = c0 + INTERSECTION_HALF_M * u + off
                     p1 = c1 - INTERSECTION_HALF_M * u + off
-                    ids = []
+                    ids: list[int] = []
                     for sidx, piece in enumerate(_split_polyline(_polyline(p0, p1, 50), nseg)):
                         lid = smap._new_id()
                         meta = LaneMeta(LaneKind.STREET, road=link_idx, lane_index=k, seg_index=sidx,
@@ -499,7 +499,7 @@ def _build_highway(
         lanes: list[list[int]] = []
         for k in range(HIGHWAY_LANES):
             off = -(k + 0.5) * w * n
-            ids = []
+            ids: list[int] = []
             for sidx in range(nseg):
                 p0 = origin + sidx * seg * u + off
                 lid = smap._new_id()
@@ -524,14 +524,14 @@ def _build_highway(
             r0 = a_start - ramp_len * u + 40.0 * (-n)
             d0 = (a_start - r0) / np.hypot(*(a_start - r0))
             dense = _bezier(r0, 0.8 * d0 + 0.2 * u, a_start, u, 80)
-            ramp_ids = []
+            ramp_ids: list[int] = []
             for sidx, piece in enumerate(_split_polyline(dense, 6)):
                 lid = smap._new_id()
                 raw[lid] = (piece, LaneMeta(LaneKind.RAMP, road=cw, seg_index=sidx), TurnDirection.NONE, False)
                 if ramp_ids:
                     smap._connect(ramp_ids[-1], lid)
                 ramp_ids.append(lid)
-            aux_ids = []
+            aux_ids: list[int] = []
             for sidx in range(aux_segs):
                 p0 = origin + (st + sidx) * seg * u + aux_off
                 lid = smap._new_id()

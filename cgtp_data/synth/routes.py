@@ -62,9 +62,12 @@ def build_route(smap: SynthMap, lanes: list[int]) -> Route:
     s = np.concatenate([[0.0], np.cumsum(seg)])
     grid = np.arange(0.0, s[-1] + ROUTE_DS_M, ROUTE_DS_M)
     xy = np.stack([np.interp(grid, s, pts[:, 0]), np.interp(grid, s, pts[:, 1])], axis=1)
-    d = np.gradient(xy, axis=0)
+    d = np.empty_like(xy)
+    d[1:-1] = xy[2:] - xy[:-2]
+    d[0] = xy[1] - xy[0]
+    d[-1] = xy[-1] - xy[-2]
     heading = np.arctan2(d[:, 1], d[:, 0])
-    dh = np.abs(np.angle(np.exp(1j * np.diff(heading))))
+    dh = np.abs((np.diff(heading) + np.pi) % (2.0 * np.pi) - np.pi)
     kappa = np.convolve(np.concatenate([dh, dh[-1:]]), np.ones(5) / 5.0, mode="same") / ROUTE_DS_M
     v_curve2 = LATERAL_ACCEL_MPS2 / np.maximum(kappa, 1e-4)
     # braking envelope: v_env(s)^2 = min_{s' >= s} v_curve(s')^2 + 2 b (s' - s)

@@ -17,7 +17,7 @@ import numpy as np
 
 from cgtp_data.maps.lane_graph import TurnDirection
 from cgtp_data.synth.road_network import HIGHWAY_LANES, Intersection, LaneKind, Link, SynthMap
-from cgtp_data.synth.routes import ROUTE_DS_M, build_route, extend_lanes
+from cgtp_data.synth.routes import ROUTE_DS_M, build_route, cached_route, extend_lanes
 from cgtp_data.synth.simulator import SimResult, VehicleSpec
 from cgtp_data.types import NDArrayF64
 
@@ -56,12 +56,17 @@ class Design:
 
 # ---------------------------------------------------------------------------- vehicles
 def _car(rng: np.random.Generator, background: bool) -> tuple[float, float]:
-    r = rng.random()
+    """(length, width) in metres of a random vehicle: cars, some vans, and (background) trucks."""
+    r, a, b = rng.random(3)
+    return _car_from(float(r), float(a), float(b), background)
+
+
+def _car_from(r: float, a: float, b: float, background: bool) -> tuple[float, float]:
     if background and r < 0.05:
-        return float(rng.uniform(7.5, 11.0)), float(rng.uniform(2.4, 2.55))  # truck / bus
+        return 7.5 + 3.5 * a, 2.4 + 0.15 * b  # truck / bus
     if r < 0.15:
-        return float(rng.uniform(5.0, 5.8)), float(rng.uniform(1.95, 2.1))  # van / SUV
-    return float(rng.uniform(4.2, 5.0)), float(rng.uniform(1.75, 1.95))
+        return 5.0 + 0.8 * a, 1.95 + 0.15 * b  # van / SUV
+    return 4.2 + 0.8 * a, 1.75 + 0.2 * b
 
 
 def _spec(
@@ -82,6 +87,15 @@ def _spec(
     params.update(kw)
     return VehicleSpec(lanes=lanes, s0=s0, v0=v0, v_des=v_des, length=length, width=width,
                        **params)  # type: ignore[arg-type]
+
+
+def _gap_for_decel(follower: VehicleSpec, v_f: float, v_l: float, v0: float, decel: float) -> float:
+    """Bumper gap (m) at which IDM makes ``follower`` (speed ``v_f``) brake at ``decel`` behind a
+    leader at ``v_l`` (m/s)."""
+    s_star = follower.s_min + max(0.0, v_f * follower.headway_s + v_f * (v_f - v_l) / (
+        2.0 * math.sqrt(follower.a_max * follower.b_comf)))
+    free = (v_f / v0) ** 4
+    return s_star / math.sqrt(max(1.0 - free + decel / follower.a_max, 0.05))
 
 
 def _link_pos(smap: SynthMap, link: Link, k: int, x: float) -> tuple[int, float]:
@@ -189,16 +203,17 @@ def _cut_in_road(smap: SynthMap, rng: np.random.Generator) -> Design | None:
               discretionary_lc=False, turns=[TurnDirection.NONE])
     specs.append(a)
     len_b, _ = _car(rng, False)
-    x_b = x_a + 0.5 * (a.length + len_b) + v_a * float(rng.uniform(0.45, 1.0))
-    v_b = v_a + float(rng.uniform(1.5, 3.5))
+    v_b = v_a + float(rng.uniform(1.0, 3.0))
+    brake = float(rng.uniform(0.8, 3.0))  # how hard A will have to brake when B cuts in
+    x_b = x_a + 0.5 * (a.length + len_b) + _gap_for_decel(a, v_a, v_b, v_des_a, brake)
     lb, ub = pos(k_b, x_b)
     side = 1 if k_a < k_b else -1  # lane k grows to the right
     b = _spec(rng, _route(smap, lb, ub, v_b + 3, [TurnDirection.NONE], rng), ub, v_b, v_b + 3.0, False,
-              discretionary_lc=False, mandatory_side=side, mandatory_after_s=float(rng.uniform(0.3, 1.4)),
-              lc_ahead_of=0, b_safe=float(rng.uniform(3.5, 5.5)), lc_duration_s=float(rng.uniform(2.4, 3.4)),
+              discretionary_lc=False, mandatory_side=side, mandatory_after_s=float(rng.uniform(0.3, 1.2)),
+              lc_ahead_of=0, b_safe=brake + 1.5, lc_duration_s=float(rng.uniform(2.4, 3.4)),
               turns=[TurnDirection.NONE])
     specs.append(b)
-    x_slow = x_b + v_b * float(rng.uniform(2.2, 3.2))
+    x_slow = x_b + v_b * float(rng.uniform(3.0, 4.0))
     v_slow = v_b * float(rng.uniform(0.7, 0.85))
     ls, us = pos(k_b, x_slow)
     specs.append(_spec(rng, _route(smap, ls, us, v_slow, [TurnDirection.NONE], rng), us, v_slow, v_slow, True,
@@ -224,13 +239,14 @@ def _cut_in_junction(smap: SynthMap, rng: np.random.Generator) -> Design | None:
     a = _spec(rng, _route(smap, la, ua, v_a + 2, turns_a, rng), ua, v_a, v_a + 2.0, False,
               discretionary_lc=False, turns=turns_a)
     len_b, _ = _car(rng, False)
-    x_b = x_a + 0.5 * (a.length + len_b) + float(rng.uniform(4.0, 10.0))
     v_b = v_a + float(rng.uniform(1.0, 3.0))
+    brake = float(rng.uniform(0.8, 3.0))
+    x_b = x_a + 0.5 * (a.length + len_b) + _gap_for_decel(a, v_a, v_b, v_a + 2.0, brake)
     lb, ub = _link_pos(smap, link, 1 - k_a, x_b)
     side = 1 if k_a == 0 else -1
     b = _spec(rng, _route(smap, lb, ub, v_b + 2, [TurnDirection.NONE], rng), ub, v_b, v_b + 2.0, False,
-              discretionary_lc=False, mandatory_side=side, mandatory_after_s=float(rng.uniform(0.2, 1.2)),
-              lc_ahead_of=0, b_safe=float(rng.uniform(3.5, 5.5)), lc_duration_s=float(rng.uniform(2.2, 3.0)),
+              discretionary_lc=False, mandatory_side=side, mandatory_after_s=float(rng.uniform(0.2, 1.0)),
+              lc_ahead_of=0, b_safe=brake + 1.5, lc_duration_s=float(rng.uniform(2.2, 3.0)),
               turns=[turn_b])
     return Design(InteractionKind.CUT_IN, True, [a, b], notes={"protect_m": 40.0})
 
@@ -240,7 +256,7 @@ def _highway_merge(smap: SynthMap, rng: np.random.Generator, yielding: bool) -> 
     ramp = smap.ramps[int(rng.integers(0, len(smap.ramps)))]
     ramp_len = sum(smap.lengths_m[lid] for lid in ramp.ramp_lanes)
     # B: from the last part of the ramp to the start of the acceleration lane
-    d_b = float(rng.uniform(-5.0, 30.0))  # distance to the acceleration lane's start (negative: on it)
+    d_b = float(rng.uniform(-40.0, 10.0))  # distance to the acceleration lane's start (negative: on it)
     if d_b > 0:
         x = ramp_len - d_b
         lane_b, u_b = ramp.ramp_lanes[-1], 0.0
@@ -252,24 +268,28 @@ def _highway_merge(smap: SynthMap, rng: np.random.Generator, yielding: bool) -> 
     else:
         lane_b, u_b = ramp.aux_lanes[0], -d_b
     v_a = float(rng.uniform(22.0, 27.0))
-    v_b = float(rng.uniform(15.0, 20.0)) if not yielding else v_a - float(rng.uniform(0.5, 3.0))
+    v_b = float(rng.uniform(19.0, 23.0)) if not yielding else v_a - float(rng.uniform(0.5, 3.0))
     v_des_b = float(rng.uniform(24.0, 28.0))
     len_a, _ = _car(rng, False)
     # A on the rightmost lane, timed to meet B at the acceleration lane
     main0 = ramp.main_lanes[0]
     seg_idx = smap.meta[main0].seg_index
     seg_len = smap.lengths_m[main0]
-    if yielding:
-        behind = float(rng.uniform(-8.0, 3.0))
-        x_a = seg_idx * seg_len - d_b - behind
-    else:
-        x_a = seg_idx * seg_len - v_a * (d_b / v_b + float(rng.uniform(-1.2, 1.5)))
+    x_b = seg_idx * seg_len - d_b  # B's position projected onto the highway (m from its start)
+    if yielding:  # A level with B or a little ahead, and faster: B holds back and merges behind A
+        x_a = x_b + float(rng.uniform(-3.0, 8.0))
+    elif rng.random() < 0.7:  # A behind B: B merges in front of A, and A brakes
+        probe = _spec(rng, [ramp.main_lanes[0]], 0.0, v_a, v_a + 2.0, False)
+        x_a = x_b - 0.5 * (probe.length + 4.6) - _gap_for_decel(probe, v_a, v_b, v_a + 2.0,
+                                                               float(rng.uniform(2.0, 3.5)))
+    else:  # A about level: B lets A pass, then merges behind it
+        x_a = x_b + float(rng.uniform(-4.0, 6.0))
     la, ua = _hw_pos(smap, ramp.carriageway, HIGHWAY_LANES - 1, x_a)
-    a = _spec(rng, _route(smap, la, ua, v_a + 2, [], rng), ua, v_a, v_a + float(rng.uniform(0.5, 3.0)), False,
-              discretionary_lc=False)
+    a = _spec(rng, _route(smap, la, ua, v_a + 2, [], rng), ua, v_a, v_a + 2.0, False, discretionary_lc=False)
     b_lanes = extend_lanes(smap, [lane_b], u_b + v_des_b * 6.5 + 60.0, [], rng)
     b = _spec(rng, b_lanes, u_b, v_b, v_des_b, False, discretionary_lc=False,
               b_safe=float(rng.uniform(2.5, 4.0)), lc_duration_s=float(rng.uniform(2.5, 3.5)),
+              a_max=float(rng.uniform(2.0, 2.6)),
               yield_to=0 if yielding else -1, lc_behind_of=0 if yielding else -1)
     kind = InteractionKind.YIELD if yielding else InteractionKind.MERGE
     return Design(kind, False, [a, b], notes={"protect_m": 30.0})
@@ -287,9 +307,12 @@ def _junction_conflict(smap: SynthMap, rng: np.random.Generator, kind: Interacti
     if kind is InteractionKind.YIELD:
         t_a = float(rng.uniform(1.5, 3.2))
         t_b = t_a + float(rng.uniform(-1.5, 0.8))
-    else:  # left turn, merge: either may go first
-        t_b = float(rng.uniform(0.8, 2.5))
-        t_a = float(np.clip(t_b + rng.uniform(-1.0, 4.0), 1.0, 6.0))
+    elif rng.random() < 0.5:  # left turn, merge: A passes first and B goes right after ...
+        t_a = float(rng.uniform(1.0, 2.5))
+        t_b = t_a + float(rng.uniform(-0.5, 1.0))
+    else:  # ... or B takes the gap in front of a distant A, which may have to slow down
+        t_b = float(rng.uniform(0.5, 1.5))
+        t_a = t_b + float(rng.uniform(5.5, 8.0))
     v_b = float(rng.uniform(6.0, 10.0))
     turns_a, turns_b = [TurnDirection.NONE], [turn_b]
     placed_a = _place_before(smap, link_a, k_a, turns_a, rng, v_a, v_a + 1.5, c_a, rel.a0, t_a)
@@ -298,7 +321,7 @@ def _junction_conflict(smap: SynthMap, rng: np.random.Generator, kind: Interacti
         return None
     a = _spec(rng, placed_a[0], placed_a[1], v_a, v_a + 1.5, False, discretionary_lc=False, turns=turns_a)
     b = _spec(rng, placed_b[0], placed_b[1], v_b, v_b + 2.0, False, discretionary_lc=False, turns=turns_b,
-              crit_gap_s=float(rng.uniform(4.5, 6.0) if kind is InteractionKind.YIELD else rng.uniform(3.8, 5.5)))
+              crit_gap_s=float(rng.uniform(4.5, 6.0) if kind is InteractionKind.YIELD else rng.uniform(3.8, 5.0)))
     sa = _arc_of(smap, a.lanes, c_a)
     sb = _arc_of(smap, b.lanes, c_b)
     return Design(kind, True, [a, b], conflict_a=(sa + rel.a0, sa + rel.a1), conflict_b=(sb + rel.b0, sb + rel.b1),
@@ -332,10 +355,12 @@ def _place_before(
     return lanes, s0
 
 
-def _junction_options(smap: SynthMap, kind: InteractionKind) -> list[tuple[Link, int, int, Link, int, TurnDirection, int]]:
+_JunctionOption = tuple[Link, int, int, Link, int, TurnDirection, int]
+
+
+def _junction_options(smap: SynthMap, kind: InteractionKind) -> list[_JunctionOption]:
     """Every (A's link, lane, straight connector, B's link, lane, turn, connector) that makes ``kind``."""
-    cache: dict[InteractionKind, list[tuple[Link, int, int, Link, int, TurnDirection, int]]] = getattr(
-        smap, "_junction_options_cache", {})
+    cache: dict[InteractionKind, list[_JunctionOption]] = getattr(smap, "_junction_options_cache", {})
     if kind in cache:
         return cache[kind]
     out = []
@@ -380,68 +405,125 @@ _SPAWN_KINDS: Final = frozenset({LaneKind.STREET, LaneKind.HIGHWAY, LaneKind.RAM
 
 
 def _add_background(smap: SynthMap, design: Design, rng: np.random.Generator) -> None:
-    """Random traffic on the lanes around A and B, spaced so nobody starts inside another's gap."""
+    """Random traffic on the lanes around A and B, spaced so nobody starts inside another's gap.
+
+    Nothing spawns on A's or B's path from 12 m behind to ``protect_m`` ahead, so the designed
+    interaction is not blocked from the start.
+    """
     specs = design.specs
-    poses = []
-    for sp in specs:
-        p, h = _lane_point(smap, sp.lanes[0], sp.s0)
-        poses.append((p, h, sp.v0, sp.length))
+    table = _lane_table(smap)
+    accepted_xy, accepted_h, accepted_v, accepted_len = [], [], [], []
     protect = []
-    for sp in specs[:2]:
-        lanes = sp.lanes
-        acc = -sp.s0
-        for lid in lanes:
-            length = smap.lengths_m[lid]
-            for u in np.arange(0.0, length, 4.0):
-                if -12.0 <= acc + u <= design.notes.get("protect_m", 30.0):
-                    protect.append(_lane_point(smap, lid, float(u))[0])
-            acc += length
-    protect_xy = np.asarray(protect) if protect else np.zeros((0, 2))
-    center = 0.5 * (poses[0][0] + poses[1][0])
-    near = [c for c in smap.graph.lanes_near(center, 110.0) if smap.meta[c.lane_id].kind in _SPAWN_KINDS]
-    if not near:
+    for k, sp in enumerate(specs):
+        route = cached_route(smap, tuple(sp.lanes))
+        i0 = int(sp.s0 / ROUTE_DS_M)
+        accepted_xy.append(route.xy[min(i0, len(route.xy) - 1)])
+        accepted_h.append(float(route.heading[min(i0, len(route.xy) - 1)]))
+        accepted_v.append(sp.v0)
+        accepted_len.append(sp.length)
+        if k < 2:
+            lo = max(i0 - 12, 0)
+            hi = min(i0 + int(design.notes.get("protect_m", 30.0)), len(route.xy))
+            protect.append(route.xy[lo:hi:3])
+    protect_xy = np.concatenate(protect)
+    center = 0.5 * (accepted_xy[0] + accepted_xy[1])
+    near = _spawn_lanes(smap, center)
+    if near.size == 0:
         return
     highway = smap.meta[specs[0].lanes[0]].kind is LaneKind.HIGHWAY
-    target = len(specs) + int(rng.integers(4, 15))
-    for _ in range(target * 4):
-        if len(specs) >= target:
+    target = int(rng.integers(4, 15))
+    m = 4 * target
+    lanes = near[rng.integers(0, near.size, m)]
+    lengths = np.array([smap.lengths_m[int(lid)] for lid in lanes])
+    u = rng.uniform(0.0, 1.0, m) * lengths
+    idx = table.offset[np.searchsorted(table.lane_ids, lanes)] + np.minimum(u / ROUTE_DS_M, lengths - 0.5).astype(
+        np.int64)
+    pts, hdg = table.xy[idx], table.heading[idx]
+    v_des = rng.uniform(24.0, 31.0, m) if highway else rng.uniform(10.0, 14.0, m)
+    v0 = v_des * rng.uniform(0.65, 1.0, m)
+    keep = np.hypot(*(pts - center).T) <= 100.0
+    keep &= np.sqrt(((pts[:, None, :] - protect_xy[None]) ** 2).sum(-1)).min(axis=1) >= 7.0
+    draws = rng.random((m, 6))
+    added = 0
+    for c in np.flatnonzero(keep).tolist():
+        if added >= target:
             break
-        cand = near[int(rng.integers(0, len(near)))]
-        lane = cand.lane_id
-        u = float(rng.uniform(0.0, smap.lengths_m[lane]))
-        p, h = _lane_point(smap, lane, u)
-        if np.hypot(*(p - center)) > 100.0:
-            continue
-        if protect_xy.size and (np.hypot(*(protect_xy - p).T) < 7.0).any():
-            continue
-        v_des = _highway_speed(rng) if highway else _urban_speed(rng)
+        p, h = pts[c], float(hdg[c])
+        length, width = _car_from(draws[c, 0], draws[c, 1], draws[c, 2], True)
+        vd = float(v_des[c])
+        lane = int(lanes[c])
         if smap.meta[lane].kind is LaneKind.RAMP:
-            v_des = min(v_des, 22.0)
-        v0 = v_des * float(rng.uniform(0.65, 1.0))
-        length, _ = _car(rng, True)
+            vd = min(vd, 22.0)
+        v_start = min(float(v0[c]), vd)
+        rel = np.asarray(accepted_xy) - p
         t_dir = np.array([math.cos(h), math.sin(h)])
-        ok = True
-        for q, hq, vq, lq in poses:
-            rel = q - p
-            lon, lat = float(rel @ t_dir), float(rel[0] * -t_dir[1] + rel[1] * t_dir[0])
-            if abs(lat) < 2.8 and math.cos(hq - h) > 0.5:
-                need = 0.5 * (length + lq) + 3.0 + 1.1 * (v0 if lon > 0 else vq)
-                if abs(lon) < need:
-                    ok = False
-                    break
-            elif np.hypot(*rel) < 0.5 * (length + lq) + 2.0:
-                ok = False
-                break
-        if not ok:
+        lon = rel @ t_dir
+        lat = rel[:, 1] * t_dir[0] - rel[:, 0] * t_dir[1]
+        same_dir = (np.abs(lat) < 2.8) & (np.cos(np.asarray(accepted_h) - h) > 0.5)
+        need = 0.5 * (length + np.asarray(accepted_len)) + 3.0 + 1.1 * np.where(lon > 0, v_start,
+                                                                                  np.asarray(accepted_v))
+        if (same_dir & (np.abs(lon) < need)).any():
+            continue
+        if (~same_dir & (np.hypot(lon, lat) < 0.5 * (length + np.asarray(accepted_len)) + 2.0)).any():
             continue
         turns = [TurnDirection.NONE if r < 0.6 else (TurnDirection.LEFT if r < 0.8 else TurnDirection.RIGHT)
-                 for r in rng.random(3)]
-        exits = bool(rng.random() < 0.2)
-        lanes = _route(smap, lane, u, v_des, turns, rng, exits)
-        sp = _spec(rng, lanes, u, v0, v_des, True, turns=turns, take_exits=exits)
-        sp.length = length
+                 for r in draws[c, 3:6]]
+        exits = bool(draws[c, 0] < 0.2)
+        route_lanes = _route(smap, lane, float(u[c]), vd, turns, rng, exits)
+        sp = _spec(rng, route_lanes, float(u[c]), v_start, vd, True, turns=turns, take_exits=exits)
+        sp.length, sp.width = length, width
         specs.append(sp)
-        poses.append((p, h, v0, length))
+        accepted_xy.append(p)
+        accepted_h.append(h)
+        accepted_v.append(v_start)
+        accepted_len.append(length)
+        added += 1
+
+
+_SPAWN_CELL_M: Final = 40.0
+
+
+def _spawn_lanes(smap: SynthMap, center: NDArrayF64) -> np.ndarray:
+    """Sorted ids of spawnable lanes near ``center`` (cached per 40 m cell; covers 100 m around it)."""
+    cache: dict[tuple[int, int], np.ndarray] | None = getattr(smap, "_spawn_cache", None)
+    if cache is None:
+        cache = {}
+        smap._spawn_cache = cache  # type: ignore[attr-defined]
+    key = (int(center[0] // _SPAWN_CELL_M), int(center[1] // _SPAWN_CELL_M))
+    lanes = cache.get(key)
+    if lanes is None:
+        mid = (np.asarray(key, dtype=np.float64) + 0.5) * _SPAWN_CELL_M
+        lanes = np.array(sorted(c.lane_id for c in smap.graph.lanes_near(mid, 100.0 + _SPAWN_CELL_M)
+                                if smap.meta[c.lane_id].kind in _SPAWN_KINDS), dtype=np.int64)
+        cache[key] = lanes
+    return lanes
+
+
+@dataclass(frozen=True)
+class _LaneTable:
+    """Every lane's centreline sampled each metre, concatenated (for fast spawn-point lookups)."""
+
+    lane_ids: np.ndarray
+    offset: np.ndarray
+    xy: NDArrayF64
+    heading: NDArrayF64
+
+
+def _lane_table(smap: SynthMap) -> _LaneTable:
+    table: _LaneTable | None = getattr(smap, "_lane_table", None)
+    if table is None:
+        ids = np.array(smap.graph.lane_ids, dtype=np.int64)
+        xys, hs, offs = [], [], []
+        total = 0
+        for lid in ids.tolist():
+            route = build_route(smap, [lid])
+            offs.append(total)
+            xys.append(route.xy)
+            hs.append(route.heading)
+            total += len(route.xy)
+        table = _LaneTable(ids, np.asarray(offs, dtype=np.int64), np.concatenate(xys), np.concatenate(hs))
+        smap._lane_table = table  # type: ignore[attr-defined]
+    return table
 
 
 # ---------------------------------------------------------------------------- checks
@@ -491,7 +573,9 @@ def interaction_ok(smap: SynthMap, design: Design, result: SimResult) -> bool:
         if kind is InteractionKind.YIELD:
             return ahead < 0 and bool(result.accel[1].min() < -0.3)
         step = max(int(result.lc_start_step[1]), 0)
-        return bool(np.hypot(*(result.xy[0, step] - result.xy[1, step])) < 40.0)
+        if np.hypot(*(result.xy[0, step] - result.xy[1, step])) > 50.0:
+            return False
+        return ahead < 0 or bool(result.accel[0, step:].min() < -0.2)  # B behind A, or A reacts
     if design.conflict_a is None or design.conflict_b is None:
         return False
     a_done = first_step(result.s[0] - 0.5 * design.specs[0].length > design.conflict_a[1])

@@ -40,6 +40,8 @@ MOBIL_EVERY: Final = 5
 MOBIL_THRESHOLD_MPS2: Final = 0.3
 KEEP_RIGHT_BIAS_MPS2: Final = 0.15
 LOOKAHEAD_M: Final = 150.0
+AUX_B_SAFE_MPS2: Final = 4.5
+"""MOBIL safety limit when the acceleration lane runs out (merging drivers accept harder braking behind)."""
 _MAX_ROUTE_POINTS: Final = 800
 _MAX_LOCAL_LANES: Final = 1024
 
@@ -167,6 +169,7 @@ class Simulation:
         self.CY = np.zeros((rmax, rmax), dtype=bool)
         self.any_conflict = False
         self.route_scene: list[int] = []
+        self.scene_routes: dict[int, list[int]] = {}
         self.rp = np.array([self._add_route(cached_route(smap, tuple(sp.lanes)), int(self.scene[i]))
                             for i, sp in enumerate(specs)], dtype=np.int64)
         self.r2 = np.full(n, -1, dtype=np.int64)
@@ -180,6 +183,7 @@ class Simulation:
         self.lc_count = np.zeros(n, dtype=np.int64)
         self.lc_last_t = np.full(n, -1e9)
         self.mandatory = np.array([sp.mandatory_side for sp in specs], dtype=np.int64)
+        self.discretionary = np.array([sp.discretionary_lc for sp in specs], dtype=bool)
         self.length = np.array([sp.length for sp in specs])
         self.width = np.array([sp.width for sp in specs])
         self.v_des = np.array([sp.v_des for sp in specs])
@@ -231,20 +235,18 @@ class Simulation:
             self.RLID[r, i] = lid
             self.RS[r, k] = route.starts[i]
         lanes = frozenset(route.lanes)
-        partners: set[int] = set()
-        for lid in route.lanes:
-            partners.update(self.smap.relations(lid))
+        partners = frozenset().union(*(self.smap.relations(lid).keys() for lid in route.lanes))
         self.routes.append(route)
         self.route_sets.append(lanes)
-        self.route_partners.append(frozenset(partners))
+        self.route_partners.append(partners)
         self.route_scene.append(scene)
-        for q in range(r):
-            if self.route_scene[q] != scene:
-                continue
-            if self.route_partners[r] & self.route_sets[q]:
+        same_scene = self.scene_routes.setdefault(scene, [])
+        for q in same_scene:
+            if partners & self.route_sets[q]:
                 self._set_relation(r, q)
             if self.route_partners[q] & lanes:
                 self._set_relation(q, r)
+        same_scene.append(r)
         return r
 
     def _set_relation(self, a: int, b: int) -> None:
@@ -303,18 +305,10 @@ class Simulation:
             of each observer (for ``reduceat``; every entry has at least one pair: scenes hold A and B).
         """
         scene_e = self.scene[veh]
-        po, pe = [], []
-        for k in range(len(self.rngs)):
-            idx = np.flatnonzero(scene_e == k)
-            o, e = np.meshgrid(idx, idx, indexing="ij")
-            keep = veh[o] != veh[e]
-            po.append(o[keep])
-            pe.append(e[keep])
-        o_all, e_all = np.concatenate(po), np.concatenate(pe)
-        order = np.argsort(o_all, kind="stable")
-        o_all, e_all = o_all[order], e_all[order]
+        mask = (scene_e[:, None] == scene_e[None, :]) & (veh[:, None] != veh[None, :])
+        o_all, e_all = np.nonzero(mask)  # row-major: sorted by observer
         starts = np.searchsorted(o_all, np.arange(len(veh)))
-        return o_all, e_all, starts
+        return o_all.astype(np.int64), e_all.astype(np.int64), starts
 
     def _accelerations(self, xy: NDArrayF64, heading: NDArrayF64) -> NDArrayF64:
         n = self.n
@@ -439,11 +433,14 @@ class Simulation:
         return None
 
     # ------------------------------------------------------------------ lane changes
-    def _lane_changes(self, xy: NDArrayF64, heading: NDArrayF64, free_acc: NDArrayF64) -> None:
+    def _lane_changes(self, xy: NDArrayF64, heading: NDArrayF64, free_acc: NDArrayF64, discretionary: bool) -> None:
         lanes = self.current_lanes()
-        # Only a vehicle held back by a leader (or with a mandatory change) can gain from a change.
-        eligible = (self.r2 < 0) & (self.t_s - self.lc_last_t >= 3.0) & (self.v >= 2.0) & (
-            (free_acc - self.acc > MOBIL_THRESHOLD_MPS2) | (self.mandatory != 0) | np.isin(lanes, self.smap.aux_lane_ids))
+        # Only a vehicle held back by a leader can gain from a discretionary change (checked every
+        # second); mandatory changes are checked every half second.
+        wants = (self.mandatory != 0) | np.isin(lanes, self.smap.aux_lane_ids)
+        if discretionary:
+            wants |= self.discretionary & (free_acc - self.acc > MOBIL_THRESHOLD_MPS2)
+        eligible = (self.r2 < 0) & (self.t_s - self.lc_last_t >= 3.0) & (self.v >= 2.0) & wants
         for i in np.flatnonzero(eligible).tolist():
             spec = self.specs[i]
             lane_id = int(lanes[i])
@@ -452,7 +449,7 @@ class Simulation:
                 continue
             mandatory = int(self.mandatory[i])
             if meta.kind is LaneKind.AUX:
-                mandatory = 1
+                mandatory = 1  # the acceleration lane ends: merge (accepting harder braking behind)
             if mandatory and self.t_s < spec.mandatory_after_s and meta.kind is not LaneKind.AUX:
                 continue
             if not mandatory and not spec.discretionary_lc:
@@ -472,6 +469,10 @@ class Simulation:
             if best is not None:
                 self._start_lane_change(i, lane_id, best[2], xy)
                 xy, heading = self._pose()
+
+    def _on_aux(self, i: int) -> bool:
+        lane = int(self.RLID[self.rp[i], self._lane_index(self.rp[i:i + 1], self.s[i:i + 1])[0]])
+        return self.smap.meta[lane].kind is LaneKind.AUX
 
     def _dist_to_connector(self, i: int) -> float:
         r = int(self.rp[i])
@@ -514,6 +515,8 @@ class Simulation:
             g = float(lon[lead] - lon[k] - half[lead] - half[k])
             return _idm_scalar(float(self.v[k]), float(self.v[lead]), g, self.specs[k], float(self.v_des[k]))
 
+        aux = mandatory and not highway and self._on_aux(i)
+        b_safe = max(spec.b_safe, AUX_B_SAFE_MPS2) if aux else spec.b_safe
         new_lead = nearest(in_target, True)
         new_foll = nearest(in_target, False)
         old_lead = nearest(in_current, True)
@@ -535,9 +538,9 @@ class Simulation:
         if new_foll >= 0:
             a_n_new = _idm_scalar(float(self.v[new_foll]), float(self.v[i]), gap(new_foll, i), self.specs[new_foll],
                                   float(self.v_des[new_foll]))
-            if a_n_new < -spec.b_safe:
+            if a_n_new < -b_safe:
                 return None
-        if a_i_new < -spec.b_safe:
+        if a_i_new < -b_safe:
             return None
         if mandatory:
             return 1.0
@@ -606,7 +609,7 @@ class Simulation:
                 break
             if step % MOBIL_EVERY == 0 and step > 0:
                 self._lc_events = []
-                self._lane_changes(xy, h, self.free_acc)
+                self._lane_changes(xy, h, self.free_acc, step % (2 * MOBIL_EVERY) == 0)
                 for i, a, b in self._lc_events:
                     if lc_step[i] < 0:
                         lc_step[i], lc_from[i], lc_to[i] = step, a, b

@@ -36,6 +36,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="NMS distance on pair endpoints, metres (default: the checkpoint's config, 2.0)")
     p.add_argument("--batch-size", type=int, default=64, help="samples per inference batch")
     p.add_argument("--device", default="cpu", help="cpu, cuda or cuda:N")
+    p.add_argument("--amp", action="store_true", help="bfloat16 autocast (CUDA, or CPU with avx512_bf16/AMX)")
     p.add_argument("--out", type=Path, default=None, help="output directory (default: next to the checkpoint, "
                                                            "eval-<store name>)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -69,7 +70,7 @@ def main(argv: list[str] | None = None) -> int:
             extra.update(model=state["model_name"], checkpoint=str(args.checkpoint), epoch=state["epoch"],
                          train_store=state["store"])
             out = args.out or args.checkpoint.parent.parent / f"eval-{args.shards.name}"
-        config = InferConfig(num_pairs=args.k, batch_size=args.batch_size,
+        config = InferConfig(num_pairs=args.k, batch_size=args.batch_size, amp=args.amp,
                              nms_threshold_m=args.nms_threshold if args.nms_threshold is not None else nms)
         summary = evaluate(predictor, args.shards, config, device, out, extra, progress=not args.no_progress)  # type: ignore[arg-type]
     except (CgtpError, OSError, RuntimeError) as exc:

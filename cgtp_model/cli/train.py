@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import os
 import sys
 from pathlib import Path
 
@@ -46,7 +47,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=None, help="seed of init, data order and RNGs (default: config)")
     p.add_argument("--device", default="cpu", help="cpu, cuda or cuda:N")
     p.add_argument("--amp", action=argparse.BooleanOptionalAction, default=None,
-                   help="bfloat16 autocast on CUDA (default: config)")
+                   help="bfloat16 autocast on CUDA or CPU (default: config)")
     p.add_argument("--compile", action=argparse.BooleanOptionalAction, default=None,
                    help="torch.compile on CUDA (default: config)")
     p.add_argument("--out", type=Path, default=None, help="run directory (default: runs/<model>)")
@@ -85,6 +86,8 @@ def main(argv: list[str] | None = None) -> int:
     except (CgtpError, RuntimeError, OSError) as exc:
         sys.stderr.write(f"cgtp-train: error: {exc}\n")
         return EXIT_USAGE
+    if int(os.environ.get("RANK", "0")) != 0:
+        return EXIT_OK
     last = summary.last_metrics
     print(f"cgtp-train: {model_name} on {shards}")
     print(f"  epochs done {summary.epochs_done}/{config.train.epochs}, steps {summary.global_step}"

@@ -23,6 +23,7 @@ from torch import nn
 from torch.nn import functional as F
 
 from cgtp_model.modules.frames import FrameTransform
+from cgtp_model.modules.gtfnet import fp32_linear
 from cgtp_model.outputs import SceneEncoding
 
 NEG_LOGIT = -1e9
@@ -101,7 +102,7 @@ class GoalHead(nn.Module):
 
     def finish(self, pre: torch.Tensor) -> torch.Tensor:
         """First-layer pre-activation (..., hidden) -> output (..., out_features)."""
-        return self.output(torch.relu(self.hidden(torch.relu(pre))))
+        return fp32_linear(self.output, torch.relu(self.hidden(torch.relu(pre))))
 
 
 @dataclass
@@ -171,8 +172,8 @@ class CGPNet(nn.Module):
         valid_pg = goal_valid.view(n, p, g)
         lanes_used = _extent(valid_pg.any(dim=2).any(dim=0))
         goals_used = _extent(valid_pg.any(dim=1).any(dim=0))
-        sub = SceneEncoding(enc.history_feature, enc.lane_node_feature[:, :lanes_used], enc.lane_feature[:, :lanes_used],
-                            enc.goal_node_index[:goals_used])
+        sub = SceneEncoding(enc.history_feature, enc.lane_node_feature[:, :lanes_used],
+                            enc.lane_feature[:, :lanes_used], enc.goal_node_index[:goals_used])
         sub_xy = goal_xy.view(n, p, g, 2)[:, :lanes_used, :goals_used].reshape(n, -1, 2)
         sub_valid = valid_pg[:, :lanes_used, :goals_used].reshape(n, -1)
         pre = head.candidate_term(sub, sub_xy)

@@ -35,7 +35,8 @@ class FrameTransform:
 
     def repeat_interleave(self, repeats: int) -> FrameTransform:
         """Each sample's transform repeated ``repeats`` times (rows b*repeats .. b*repeats+repeats-1)."""
-        return FrameTransform(self.rotation.repeat_interleave(repeats, 0), self.translation.repeat_interleave(repeats, 0))
+        return FrameTransform(self.rotation.repeat_interleave(repeats, 0),
+                              self.translation.repeat_interleave(repeats, 0))
 
 
 def _rot(angle: torch.Tensor) -> torch.Tensor:

@@ -161,7 +161,8 @@ class GoINet(nn.Module):
         n, p, g1 = lane_vectors_valid.shape
         p_used = _extent(lane_vectors_valid.any(dim=2).any(dim=0))
         g_used = _extent(lane_vectors_valid.any(dim=1).any(dim=0))
-        sub_nodes, sub_local = self.lane_graph(lane_vectors[:, :p_used, :g_used], lane_vectors_valid[:, :p_used, :g_used])
+        sub_nodes, sub_local = self.lane_graph(lane_vectors[:, :p_used, :g_used],
+                                               lane_vectors_valid[:, :p_used, :g_used])
         if p_used == p and g_used == g1:
             lane_nodes, lane_local = sub_nodes, sub_local
         else:

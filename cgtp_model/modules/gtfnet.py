@@ -23,6 +23,12 @@ from torch import nn
 from cgtp_model.modules.frames import FrameTransform
 
 
+def fp32_linear(layer: nn.Linear, x: torch.Tensor) -> torch.Tensor:
+    """``layer(x)`` in float32 even under autocast: output positions and offsets keep centimetre precision."""
+    with torch.autocast(x.device.type, enabled=False):
+        return layer(x.float())
+
+
 class GTFNet(nn.Module):
     """GRU encoder-decoder shared by both agents (see the module docstring).
 
@@ -66,7 +72,7 @@ class GTFNet(nn.Module):
         t = other_prev_xy.shape[1]
         static = self._static(goal_xy, s_x, u_x)[:, None, :].expand(-1, t, -1)
         out, _ = self.decoder(torch.cat([self._other(other_prev_xy), static], dim=-1))
-        return self.f_traj(out) * self.scale
+        return fp32_linear(self.f_traj, out) * self.scale
 
     def forward(self, goal_a: torch.Tensor, goal_b: torch.Tensor, s_a: torch.Tensor, s_b: torch.Tensor,
                 u_a: torch.Tensor, u_b: torch.Tensor, a_to_b: FrameTransform, b_to_a: FrameTransform,
@@ -92,7 +98,7 @@ class GTFNet(nn.Module):
             other = torch.cat([prev_b_in_a, prev_a_in_b], dim=0)  # (2R, 1, 2)
             step_in = torch.cat([self._other(other), static[:, None, :]], dim=-1)
             out, hidden = self.decoder(step_in, hidden)
-            pos = self.f_traj(out) * self.scale  # (2R, 1, 2)
+            pos = fp32_linear(self.f_traj, out) * self.scale  # (2R, 1, 2)
             pos_a, pos_b = pos[:r], pos[r:]
             out_a.append(pos_a)
             out_b.append(pos_b)

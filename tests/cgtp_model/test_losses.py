@@ -8,11 +8,11 @@ from pathlib import Path
 import pytest
 import torch
 
+from cgtp_model.baselines.tnt import TNTModel
 from cgtp_model.config import LossConfig, ModelConfig
 from cgtp_model.data import PairBatch, StoreDataset
 from cgtp_model.losses import compute_losses, goal_loss
 from cgtp_model.model import CGTPModel
-from cgtp_model.baselines.tnt import TNTModel
 from tests.cgtp_model.store_builder import TINY_DIMS
 
 
@@ -28,9 +28,9 @@ def test_each_term_can_be_switched_off(batch: PairBatch, term: str) -> None:
     config = replace(LossConfig(), **{term: False})
     model = CGTPModel(TINY_DIMS, ModelConfig(), config)
     terms = compute_losses(model(batch), batch, config)
-    assert float(getattr(terms, term)) == 0.0
+    assert float(getattr(terms, term).detach()) == 0.0
     others = [t for t in ("goal_a", "goal_b", "joint", "traj") if t != term]
-    assert all(float(getattr(terms, t)) > 0 for t in others)
+    assert all(float(getattr(terms, t).detach()) > 0 for t in others)
     expected = sum(getattr(terms, t) for t in others)
     assert torch.allclose(terms.total, expected)
 
@@ -74,20 +74,21 @@ def test_goal_loss_is_small_when_the_mass_is_on_the_positive(batch: PairBatch) -
 
 
 @pytest.mark.slow
-def test_one_batch_overfit_drops_the_loss_tenfold(batch: PairBatch) -> None:
+def test_one_batch_overfit_drops_the_loss_tenfold(tiny_store: Path) -> None:
     # One positive per agent, so that every term can approach zero (with 5 positives the BCE on a softmax
-    # has a floor of -log(1/5) per agent).
+    # has a floor of -log(1/5) per agent). Two samples: the tiny store's lanes are identical in every
+    # sample, so A's goal head sees the sample only through the lanes' global (attention) feature.
+    batch = next(iter(StoreDataset(tiny_store, batch_size=2, shuffle=False)))
     torch.manual_seed(0)
     config = LossConfig(num_positives=1)
     model = CGTPModel(TINY_DIMS, ModelConfig(), config)
     opt = torch.optim.Adam(model.parameters(), lr=3e-3)
-    first = last = 0.0
-    for step in range(150):
+    losses = []
+    for _ in range(200):
         terms = compute_losses(model(batch), batch, config)
         opt.zero_grad()
         terms.total.backward()
         opt.step()
-        if step == 0:
-            first = float(terms.total)
-        last = float(terms.total)
-    assert last < first / 10, (first, last)
+        losses.append(float(terms.total.detach()))
+    tail = sum(losses[-5:]) / 5
+    assert tail < losses[0] / 10, (losses[0], tail)

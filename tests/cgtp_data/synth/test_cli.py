@@ -1,0 +1,61 @@
+"""`cgtp-synth` end to end: argument validation, a real small run, and the plot."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from cgtp_data.cli.synth import main
+
+
+@pytest.mark.unit
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["--scenes", "0"], "--scenes must be between"),
+        (["--scenes", "-3"], "--scenes must be between"),
+        (["--scenes", "2", "-j", "0"], "-j/--jobs must be at least 1"),
+        (["--scenes", "2", "--junction-ratio", "1.5"], "--junction-ratio must be in [0, 1]"),
+        (["--scenes", "2", "--kind", "left-turn", "--junction-ratio", "0.5"], "only at junctions"),
+        (["--scenes", "2", "--seed", "-1"], "--seed must be a non-negative"),
+        (["--scenes", "2", "--kind", "u-turn"], "invalid choice"),
+        (["--scenes", "2", "--map-size", "huge"], "invalid choice"),
+        (["--scenes", "two"], "invalid int value"),
+        ([], "--scenes is required"),
+        (["--scenes", "2", "--bogus"], "unrecognized arguments"),
+        (["--plot", "1"], "--plot needs --png"),
+        (["--scenes", "2", "--png", "x.png"], "--png is only used with --plot"),
+    ],
+    ids=["zero-scenes", "negative-scenes", "zero-jobs", "ratio-range", "left-turn-ratio", "negative-seed",
+         "bad-kind", "bad-map-size", "non-int", "no-scenes", "unknown-flag", "plot-without-png", "png-alone"],
+)
+def test_bad_usage_exits_2(tmp_path: Path, capsys: pytest.CaptureFixture[str], args: list[str], message: str) -> None:
+    assert main(["--out", str(tmp_path / "o"), *args]) == 2
+    assert message in capsys.readouterr().err
+
+
+@pytest.mark.unit
+def test_non_empty_out_is_a_usage_error(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    (tmp_path / "x.txt").write_text("x")
+    assert main(["--out", str(tmp_path), "--scenes", "1"]) == 2
+    assert "--overwrite" in capsys.readouterr().err
+
+
+@pytest.mark.integration
+def test_cli_smoke_and_plot(tmp_path: Path) -> None:
+    out = tmp_path / "out"
+    run = subprocess.run(
+        [sys.executable, "-m", "cgtp_data.cli.synth", "--out", str(out), "--scenes", "4", "--seed", "9",
+         "--kind", "mixed", "--junction-ratio", "0.5"],
+        capture_output=True, text=True, check=False,
+    )
+    assert run.returncode == 0, run.stderr
+    assert "4 scenes" in run.stdout and "scenes/s/core" in run.stdout
+    assert sorted(p.name for p in (out / "data").iterdir()) == ["1.csv", "2.csv", "3.csv", "4.csv"]
+    png = tmp_path / "scene.png"
+    assert main(["--plot", "2", "--out", str(out), "--png", str(png)]) == 0
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert main(["--plot", "99", "--out", str(out), "--png", str(png)]) == 2

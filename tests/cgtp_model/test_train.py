@@ -1,0 +1,135 @@
+"""Training: determinism, exact resume after a stop or a kill, checkpoints, and CLI smoke runs."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import pytest
+import torch
+
+from cgtp_model.cli import eval as eval_cli
+from cgtp_model.cli import train as train_cli
+from cgtp_model.config import RunConfig, TrainConfig
+from cgtp_model.train import TrainRequest, load_checkpoint, train
+
+FAST = RunConfig(train=TrainConfig(epochs=2, batch_size=8, shuffle_buffer=16, seed=1))
+
+
+def _weights(run: Path) -> dict[str, torch.Tensor]:
+    return load_checkpoint(run / "checkpoints" / "last.pt")["model"]
+
+
+def _same(a: dict[str, torch.Tensor], b: dict[str, torch.Tensor]) -> bool:
+    return a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+
+
+@pytest.fixture(scope="module")
+def reference_run(tiny_store: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("ref")
+    train(TrainRequest(shards=tiny_store, out_dir=out, config=FAST, progress=False, limit_units=4))
+    return out
+
+
+@pytest.mark.integration
+def test_seeded_runs_are_identical(tiny_store: Path, reference_run: Path, tmp_path: Path) -> None:
+    train(TrainRequest(shards=tiny_store, out_dir=tmp_path, config=FAST, progress=False, limit_units=4))
+    assert _same(_weights(reference_run), _weights(tmp_path))
+
+
+@pytest.mark.integration
+def test_resume_after_a_stop_mid_epoch_equals_an_uninterrupted_run(tiny_store: Path, reference_run: Path,
+                                                                   tmp_path: Path) -> None:
+    first = train(TrainRequest(shards=tiny_store, out_dir=tmp_path, config=FAST, progress=False, limit_units=4,
+                               max_steps=3))
+    assert first.stopped_early and first.epochs_done == 0
+    state = load_checkpoint(tmp_path / "checkpoints" / "last.pt")
+    assert state["epoch"] == 0 and state["step_in_epoch"] == 3
+    train(TrainRequest(shards=tiny_store, out_dir=tmp_path, config=FAST, progress=False, limit_units=4, resume=True))
+    assert _same(_weights(reference_run), _weights(tmp_path))
+    ref_hist = load_checkpoint(reference_run / "checkpoints" / "last.pt")["history"]
+    hist = load_checkpoint(tmp_path / "checkpoints" / "last.pt")["history"]
+    assert [h["train_loss"] for h in hist] == [h["train_loss"] for h in ref_hist]
+    assert len((tmp_path / "metrics.csv").read_text().strip().splitlines()) == 1 + FAST.train.epochs
+
+
+@pytest.mark.unit
+def test_checkpoint_holds_everything_and_loads_weights_only(reference_run: Path) -> None:
+    path = reference_run / "checkpoints" / "last.pt"
+    state = torch.load(path, map_location="cpu", weights_only=True)
+    for key in ("model", "optimizer", "scheduler", "epoch", "rng", "config", "store", "history"):
+        assert key in state
+    assert state["store"]["schema_version"] == 1 and state["store"]["config_hash"]
+    assert RunConfig.from_dict(state["config"]) == FAST
+    assert not path.with_name("last.pt.tmp").exists()
+
+
+@pytest.mark.integration
+def test_resume_refuses_a_different_config(tiny_store: Path, reference_run: Path, tmp_path: Path) -> None:
+    import shutil
+
+    from cgtp_data.errors import ConfigMismatchError
+
+    shutil.copytree(reference_run, tmp_path / "run")
+    other = replace(FAST, train=replace(FAST.train, lr=1e-3))
+    with pytest.raises(ConfigMismatchError, match="different config"):
+        train(TrainRequest(shards=tiny_store, out_dir=tmp_path / "run", config=other, progress=False, resume=True))
+
+
+@pytest.mark.integration
+def test_cli_train_and_eval_smoke(tiny_store: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    run = tmp_path / "run"
+    rc = train_cli.main(["--shards", str(tiny_store), "--val-shards", str(tiny_store), "--epochs", "1",
+                         "--batch-size", "8", "--out", str(run), "--no-progress", "--limit-row-groups", "2",
+                         "--model", "tnt"])
+    assert rc == 0
+    assert "samples/s" in capsys.readouterr().out
+    header = (run / "metrics.csv").read_text().splitlines()[0]
+    assert "val_minFDE" in header and "train_traj" in header
+    assert any((run / "tensorboard").iterdir())
+    rc = eval_cli.main(["--checkpoint", str(run / "checkpoints" / "last.pt"), "--shards", str(tiny_store),
+                        "--k", "6", "--out", str(tmp_path / "eval"), "--no-progress", "--batch-size", "16"])
+    assert rc == 0
+    metrics = json.loads((tmp_path / "eval" / "metrics.json").read_text())
+    assert metrics["model"] == "tnt" and metrics["num_pairs"] == 6
+    rc = eval_cli.main(["--model", "constant-velocity", "--shards", str(tiny_store), "--out",
+                        str(tmp_path / "cv"), "--no-progress"])
+    assert rc == 0 and (tmp_path / "cv" / "predictions.parquet").is_file()
+
+
+@pytest.mark.unit
+def test_cli_usage_errors() -> None:
+    with pytest.raises(SystemExit) as exc:
+        train_cli.main(["--no-such-flag"])
+    assert exc.value.code == 2
+    with pytest.raises(SystemExit) as exc:
+        eval_cli.main(["--shards", "x"])  # no --checkpoint
+    assert exc.value.code == 2
+
+
+@pytest.mark.slow
+def test_resume_after_a_real_kill(tiny_store: Path, reference_run: Path, tmp_path: Path) -> None:
+    cfg = tmp_path / "fast.toml"
+    cfg.write_text("[train]\nepochs = 2\nbatch_size = 8\nshuffle_buffer = 16\nseed = 1\n")
+    args = [sys.executable, "-c", "import sys; from cgtp_model.cli.train import main; sys.exit(main())",
+            "--shards", str(tiny_store), "--config", str(cfg), "--out", str(tmp_path), "--no-progress",
+            "--limit-row-groups", "4"]
+    proc = subprocess.Popen([*args, "--save-every-steps", "1"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    ckpt = tmp_path / "checkpoints" / "last.pt"
+    deadline = time.monotonic() + 120
+    while not ckpt.exists() and time.monotonic() < deadline and proc.poll() is None:
+        time.sleep(0.05)
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    assert ckpt.exists()
+    # save_every_steps is part of the config; resume with the same config (the kill came mid-run).
+    done = subprocess.run([*args, "--save-every-steps", "1", "--resume"], capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    ref = load_checkpoint(reference_run / "checkpoints" / "last.pt")["model"]
+    assert _same(ref, _weights(tmp_path))
