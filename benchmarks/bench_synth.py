@@ -46,9 +46,11 @@ def main(argv: list[str] | None = None) -> int:
     print(f"  wall {wall:.2f} s, {rate:.1f} scenes/s, {rate / args.jobs:.1f} scenes/s/core (writing included)")
     if args.jobs == 1:
         print(f"  cpu {cpu:.2f} s, {summary.num_scenes / cpu:.1f} scenes per cpu-second")
-    print(f"  attempts per scene {summary.attempts / max(summary.num_scenes, 1):.2f}, failed {len(summary.failed)}")
+    print(f"  attempts per scene {summary.attempts / max(summary.num_scenes, 1):.2f}, failed {len(summary.failed)},"
+          f" near-miss {summary.near_miss}, junction {summary.junction}")
     print(f"  output {size / 1e6:.1f} MB ({size / max(summary.num_scenes, 1) / 1e3:.1f} KB per scene)")
-    print(f"  peak RSS: main {self_rss:.0f} MiB, largest worker {child_rss:.0f} MiB")
+    workers = f"{child_rss:.0f} MiB" if child_rss > 0 else "n/a (workers still alive in joblib's pool)"
+    print(f"  peak RSS: main {self_rss:.0f} MiB; largest finished child: {workers}")
     return 0
 
 

@@ -46,6 +46,7 @@ class ModelConfig:
         top_k: goals kept per agent (𝒦 = 5 gives 25 pairs).
         position_scale_m: positions fed to the MLP heads and GRUs are divided by this (metres), and
             the trajectory head's output multiplied by it; a fixed input normalisation.
+        goal_uses_history: also feed s_i^X to the four goal heads (not in the paper; off by default).
     """
 
     d_h: int = 16
@@ -55,6 +56,7 @@ class ModelConfig:
     gru_layers: int = 2
     top_k: int = 5
     position_scale_m: float = 10.0
+    goal_uses_history: bool = False
 
     @property
     def d_big_h(self) -> int:

@@ -48,7 +48,7 @@ class CGTPModel(nn.Module):
         self.loss_config = loss
         self.goinet = GoINet(F_A, F_L, config.d_h, config.num_graph_layers)
         self.cgpnet = CGPNet(self.goinet.d_big_h, config.mlp_hidden, config.top_k, conditional,
-                             config.position_scale_m)
+                             config.position_scale_m, config.goal_uses_history)
         self.gtfnet = GTFNet(self.goinet.history_features, config.gru_hidden, config.gru_layers,
                              config.position_scale_m, interactive)
 

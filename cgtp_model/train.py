@@ -25,8 +25,8 @@ the environment, the loader splits row groups across ranks, uneven ends are hand
 from __future__ import annotations
 
 import contextlib
-import dataclasses
 import csv
+import dataclasses
 import json
 import logging
 import math
@@ -282,6 +282,14 @@ def _batches(loader: torch.utils.data.DataLoader, skip: int) -> Iterator[tuple[i
 
 def train(request: TrainRequest) -> TrainSummary:
     """Train (or resume) a model on ``request.shards``; see the module docstring."""
+    previous = torch.are_deterministic_algorithms_enabled()
+    try:
+        return _train(request)
+    finally:
+        torch.use_deterministic_algorithms(previous)
+
+
+def _train(request: TrainRequest) -> TrainSummary:
     config = request.config
     config.validate()
     tc = config.train

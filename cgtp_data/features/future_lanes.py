@@ -84,7 +84,7 @@ def find_start_lanes(
             ids[ok].tolist(), dist[ok].tolist(), arc[ok].tolist(), direction[ok].tolist(), strict=True
         )
     ]
-    ids = {c.lane_id for c in aligned}
+    start_ids = {c.lane_id for c in aligned}
     # A projection clamped at a lane's end means the agent is past it: when a successor is a start
     # lane too, that successor holds the same future, so the clamped lane goes. A projection clamped
     # at a lane's start means the agent is before it: when a predecessor start lane still holds the
@@ -93,7 +93,7 @@ def find_start_lanes(
         c.lane_id
         for c in aligned
         if graph.lane_length_m(c.lane_id) - c.arc_length_m <= JOINT_TOLERANCE_M
-        and any(s in ids for s in graph.successors(c.lane_id))
+        and any(s in start_ids for s in graph.successors(c.lane_id))
     }
     entered_by_holder = {
         s for c in aligned if c.lane_id not in end_clamped for s in graph.successors(c.lane_id)

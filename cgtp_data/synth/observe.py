@@ -57,6 +57,12 @@ def boxes_overlap(xy: NDArrayF64, heading: NDArrayF64, length: NDArrayF64, width
     return out
 
 
+def _ar1_matrix(t: int, rho: float = 0.9) -> NDArrayF64:
+    """(T, T) lower-triangular ``rho ** (k - j)``: applies an AR(1) filter along time as one product."""
+    k = np.arange(t)
+    return np.tril(rho ** np.maximum(k[:, None] - k[None, :], 0).astype(np.float64))
+
+
 def observe(
     xy: NDArrayF64, rng: np.random.Generator, av: int, always: tuple[int, ...]
 ) -> tuple[NDArrayF64, NDArrayBool]:
@@ -80,10 +86,8 @@ def observe(
     bias_sigma[av] = 0.004
     white = rng.normal(size=(n, t, 2)) * sigma
     drive = rng.normal(size=(n, t, 2)) * bias_sigma
-    bias = np.zeros((n, t, 2))
-    bias[:, 0] = drive[:, 0] * 2.0
-    for k in range(1, t):
-        bias[:, k] = 0.9 * bias[:, k - 1] + drive[:, k]
+    drive[:, 0] *= 2.0  # start near the stationary spread
+    bias = np.matmul(_ar1_matrix(t), drive)  # (T, T) @ (N, T, 2): bias_k = 0.9 bias_{k-1} + drive_k
     noisy = xy + white + bias
     sensor_range = float(rng.uniform(55.0, 90.0))
     visible = np.sqrt(((xy - xy[av][None]) ** 2).sum(-1)) < sensor_range

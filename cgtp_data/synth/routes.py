@@ -134,8 +134,9 @@ def extend_lanes(
                 if turns:
                     turns.pop(0)
                 options = sorted(by_turn, key=lambda t: t.value)
-                w = np.array([TURN_WEIGHTS[t] for t in options])
-                nxt = by_turn[options[int(rng.choice(len(options), p=w / w.sum()))]]
+                cum = np.cumsum([TURN_WEIGHTS[t] for t in options])
+                pick = min(int(np.searchsorted(cum, rng.random() * cum[-1], side="right")), len(options) - 1)
+                nxt = by_turn[options[pick]]
         else:
             exits = [s for s in ok if smap.meta[s].kind is LaneKind.OFFRAMP]
             stay = [s for s in ok if s not in exits]

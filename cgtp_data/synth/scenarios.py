@@ -75,14 +75,15 @@ def _spec(
     length, width = _car(rng, background)
     if length > 7.0:
         v_des = min(v_des, 0.85 * v_des + 1.0)
+    r = rng.random(7).tolist()
     params: dict[str, object] = {
-        "headway_s": float(rng.uniform(1.0, 1.8)),
-        "a_max": float(rng.uniform(1.2, 2.0)),
-        "b_comf": float(rng.uniform(1.7, 2.5)),
-        "s_min": float(rng.uniform(1.8, 2.8)),
-        "crit_gap_s": float(rng.uniform(4.0, 6.0)),
-        "politeness": float(rng.uniform(0.1, 0.5)),
-        "lc_duration_s": float(rng.uniform(3.0, 4.5)),
+        "headway_s": 1.0 + 0.8 * r[0],
+        "a_max": 1.2 + 0.8 * r[1],
+        "b_comf": 1.7 + 0.8 * r[2],
+        "s_min": 1.8 + 1.0 * r[3],
+        "crit_gap_s": 4.0 + 2.0 * r[4],
+        "politeness": 0.1 + 0.4 * r[5],
+        "lc_duration_s": 3.0 + 1.5 * r[6],
     }
     params.update(kw)
     return VehicleSpec(lanes=lanes, s0=s0, v0=v0, v_des=v_des, length=length, width=width,

@@ -167,6 +167,7 @@ class Simulation:
         self.CB0 = np.full((rmax, rmax), np.nan)
         self.CB1 = np.full((rmax, rmax), np.nan)
         self.CY = np.zeros((rmax, rmax), dtype=bool)
+        self.RI = np.zeros((rmax, rmax), dtype=bool)  # route a can see a vehicle on route b ahead
         self.any_conflict = False
         self.route_scene: list[int] = []
         self.scene_routes: dict[int, list[int]] = {}
@@ -204,8 +205,11 @@ class Simulation:
         pair_index = {(a, b): k for k, (a, b) in enumerate(zip(self.vp_i.tolist(), self.vp_j.tolist(), strict=True))}
         self.vp_rev = np.array([pair_index[(b, a)] for a, b in zip(self.vp_i.tolist(), self.vp_j.tolist(),
                                                                      strict=True)], dtype=np.int64)
-        self._entry_key: tuple[int, ...] = ()
-        self._entry_pairs = (self.vp_i, self.vp_j, self.vp_start)
+        self._route_version = 0  # bumped whenever a vehicle's routes change (cached pair subsets expire)
+        self._entry_key: tuple[int, tuple[int, ...]] = (-1, ())
+        self._entry_pairs = (self.vp_i, self.vp_j)
+        self._conflict_key = -1
+        self._conflict_pairs = np.zeros(0, dtype=np.int64)
         self.committed = np.zeros(len(self.vp_i), dtype=bool)  # (i yields to j) i has committed to go
         self.cleared = np.zeros(len(self.vp_i), dtype=bool)  # j has left the conflict zone with i
         self.acc = np.zeros(n)
@@ -241,11 +245,15 @@ class Simulation:
         self.route_partners.append(partners)
         self.route_scene.append(scene)
         same_scene = self.scene_routes.setdefault(scene, [])
+        self.RI[r, r] = True
         for q in same_scene:
             if partners & self.route_sets[q]:
                 self._set_relation(r, q)
             if self.route_partners[q] & lanes:
                 self._set_relation(q, r)
+            shared = bool(lanes & self.route_sets[q])
+            self.RI[r, q] = shared or not math.isnan(self.FLO[r, q])
+            self.RI[q, r] = shared or not math.isnan(self.FLO[q, r])
         same_scene.append(r)
         return r
 
@@ -264,10 +272,10 @@ class Simulation:
             pad = np.full((extra, *arr.shape[1:]), np.inf if name == "RST" else (np.nan if name == "RS" else 0),
                           dtype=arr.dtype)
             setattr(self, name, np.concatenate([arr, pad]))
-        for name in ("FLO", "FHI", "FOFF", "CA0", "CA1", "CB0", "CB1", "CY"):
+        for name in ("FLO", "FHI", "FOFF", "CA0", "CA1", "CB0", "CB1", "CY", "RI"):
             arr = getattr(self, name)
             r = arr.shape[0]
-            fill: float | bool = False if name == "CY" else np.nan
+            fill: float | bool = False if name in ("CY", "RI") else np.nan
             new = np.full((r + extra, r + extra), fill, dtype=arr.dtype)
             new[:r, :r] = arr
             setattr(self, name, new)
@@ -314,17 +322,19 @@ class Simulation:
         n = self.n
         sec = np.flatnonzero((self.r2 >= 0) & (np.abs(self.d) > LC_OCCUPY_M))
         if sec.size:
-            ev = np.concatenate([np.arange(n), sec])
+            ev = np.concatenate([self._arange, sec])
             er = np.concatenate([self.rp, self.r2[sec]])
             es = np.concatenate([self.s, self.s2[sec]])
-            key = tuple(sec.tolist())
-            if key != self._entry_key:
-                self._entry_pairs = self._pairs(ev)
-                self._entry_key = key
-            po, pe, starts = self._entry_pairs
         else:
             ev, er, es = self._arange, self.rp, self.s
-            po, pe, starts = self.vp_i, self.vp_j, self.vp_start
+        key = (self._route_version, tuple(sec.tolist()))
+        if key != self._entry_key:
+            # only pairs whose routes share a lane or a diverge / zipper stretch can be leaders
+            po_all, pe_all, _ = self._pairs(ev) if sec.size else (self.vp_i, self.vp_j, self.vp_start)
+            keep = self.RI[er[po_all], er[pe_all]]
+            self._entry_pairs = (po_all[keep], pe_all[keep])
+            self._entry_key = key
+        po, pe = self._entry_pairs
         li = self._lane_index(er, es)
         ln = self.RLL[er, li]
         u = es - self.RST[er, li]
@@ -341,7 +351,8 @@ class Simulation:
         vo = self.v[vo_i]
         s_star = self.s0[vo_i] + np.maximum(0.0, vo * self.T[vo_i] + vo * (vo - self.v[ve_i]) / self.sqrt_ab2[vo_i])
         term_pair = np.where(valid, (s_star / np.maximum(gap, 0.2)) ** 2, 0.0)
-        term_e = np.maximum.reduceat(term_pair, starts)
+        term_e = np.zeros(len(ev))
+        np.maximum.at(term_e, po, term_pair)
         term = term_e[:n].copy()
         if sec.size:
             np.maximum.at(term, sec, term_e[n:])
@@ -363,18 +374,23 @@ class Simulation:
         return np.where(np.isfinite(gap), (s_star / np.maximum(gap, 0.2)) ** 2, 0.0)
 
     def _conflict_term(self) -> NDArrayF64:
-        i, j = self.vp_i, self.vp_j
-        ri, rj = self.rp[i], self.rp[j]
-        a0 = self.CA0[ri, rj]
-        has = ~np.isnan(a0)
-        if not has.any():
+        if self._conflict_key != self._route_version:
+            sel = ~np.isnan(self.CA0[self.rp[self.vp_i], self.rp[self.vp_j]])
+            self._conflict_pairs = np.flatnonzero(sel)
+            self._conflict_key = self._route_version
+        k = self._conflict_pairs
+        if k.size == 0:
             return np.zeros(self.n)
-        a1, b0, b1 = self.CA1[ri, rj], self.CB0[ri, rj], self.CB1[ri, rj]
-        yields = self.CY[ri, rj] & has
+        i, j = self.vp_i[k], self.vp_j[k]
+        ri, rj = self.rp[i], self.rp[j]
+        a0, a1, b0, b1 = self.CA0[ri, rj], self.CA1[ri, rj], self.CB0[ri, rj], self.CB1[ri, rj]
+        has = np.ones(k.size, dtype=bool)
+        yields = self.CY[ri, rj]
+        cleared, committed = self.cleared[k], self.committed[k]
         half = 0.5 * self.length
         front, rear = self.s + half, self.s - half
-        self.cleared |= has & (rear[j] > b1)
-        inside_j = has & (front[j] > b0) & ~self.cleared
+        cleared |= rear[j] > b1
+        inside_j = (front[j] > b0) & ~cleared
         t_j = np.maximum(b0 - front[j], 0.0) / np.maximum(self.v[j], 0.5)
         dist_clear = np.maximum(a1 - rear[i], 0.0)
         a = self.a_max[i]
@@ -382,14 +398,17 @@ class Simulation:
         t_clear = (-vi + np.sqrt(vi * vi + 2.0 * a * dist_clear)) / a
         gap_ok = (t_j > np.maximum(self.tc[i], t_clear + 1.5)) & ~inside_j
         before = front[i] < a0 + 0.5
-        waiting = yields & ~self.cleared & ~self.committed & before
+        waiting = yields & ~cleared & ~committed & before
         near = (a0 - front[i]) < (vi * vi) / (2.0 * self.b[i]) + 4.0
         commit_now = waiting & gap_ok & near
-        self.committed |= commit_now | (yields & ~before & ~self.cleared)
+        committed |= commit_now | (yields & ~before & ~cleared)
+        self.cleared[k] = cleared
+        self.committed[k] = committed
         stop = waiting & ~gap_ok
-        prio = has & ~yields & self.committed[self.vp_rev] & (rear[j] < b1) & before
-        obstacle = np.where(stop | prio, a0 - 1.0 - front[i], np.inf)
-        return self._obstacle_term(np.minimum.reduceat(obstacle, self.vp_start))
+        prio = has & ~yields & self.committed[self.vp_rev[k]] & (rear[j] < b1) & before
+        obstacle = np.full(self.n, np.inf)
+        np.minimum.at(obstacle, i, np.where(stop | prio, a0 - 1.0 - front[i], np.inf))
+        return self._obstacle_term(obstacle)
 
     def _yield_term(self) -> tuple[NDArrayF64, NDArrayF64]:
         """Forced order at a highway merge: i lets ``yield_to[i]`` pass before it merges.
@@ -579,6 +598,7 @@ class Simulation:
         self.lc_T[i] = spec.lc_duration_s
         self.lc_last_t[i] = self.t_s
         self.lc_count[i] += 1
+        self._route_version += 1
         self.mandatory[i] = 0
         involved = (self.vp_i == i) | (self.vp_j == i)
         self.committed[involved] = False
@@ -633,6 +653,8 @@ class Simulation:
                 done = in_lc & (tau >= 1.0)
                 self.r2[done] = -1
                 self.d[done] = 0.0
+                if done.any():
+                    self._route_version += 1
         out_acc[:, -1] = out_acc[:, -2]
         return [
             SimResult(out_xy[a:b], out_h[a:b], out_v[a:b], out_lane[a:b], out_s[a:b], lc_step[a:b], lc_from[a:b],

@@ -11,7 +11,9 @@
 A head's first layer is a Linear on the concatenation [node, lane, goal(, query)]; it is applied
 part by part (node features once per lane node, lane features once per lane, queries once per
 query), which is the same function and avoids materialising (N, Q, K, 3 d_H + 4) inputs.
-With ``conditional=False`` B's heads take no query (the TNT baseline).
+With ``conditional=False`` B's heads take no query (the TNT baseline). ``uses_history=True`` (not
+the paper; ``[model] goal_uses_history``) also feeds s_i^X to every head, so the agent's own motion
+reaches the goal scores directly rather than only through the lanes' global attention features.
 """
 
 from __future__ import annotations
@@ -40,11 +42,12 @@ class GoalHead(nn.Module):
     """
 
     def __init__(self, d_big_h: int, hidden: int, out_features: int, conditional: bool,
-                 position_scale_m: float) -> None:
+                 position_scale_m: float, uses_history: bool = False) -> None:
         super().__init__()
-        in_features = 3 * d_big_h + 2 + (2 if conditional else 0)
+        in_features = 3 * d_big_h + 2 + (2 if conditional else 0) + (2 * d_big_h if uses_history else 0)
         self.d_big_h = d_big_h
         self.conditional = conditional
+        self.uses_history = uses_history
         self.scale = position_scale_m
         self.input = nn.Linear(in_features, hidden)
         self.hidden = nn.Linear(hidden, hidden)
@@ -54,8 +57,15 @@ class GoalHead(nn.Module):
         w = self.input.weight
         d = self.d_big_h
         node, lane, goal = w[:, :d], w[:, d : 3 * d], w[:, 3 * d : 3 * d + 2]
-        query = w[:, 3 * d + 2 :] if self.conditional else None
+        query = w[:, 3 * d + 2 : 3 * d + 4] if self.conditional else None
         return node, lane, goal, query
+
+    def _history_term(self, enc: SceneEncoding) -> torch.Tensor | None:
+        """(N, 1, hidden) contribution of s_i^X, or None (the paper's heads do not take it)."""
+        if not self.uses_history:
+            return None
+        start = 3 * self.d_big_h + 2 + (2 if self.conditional else 0)
+        return F.linear(enc.history_feature, self.input.weight[:, start:])[:, None, :]
 
     def candidate_term(self, enc: SceneEncoding, goal_xy: torch.Tensor) -> torch.Tensor:
         """First-layer pre-activation of every candidate without the query part.
@@ -71,8 +81,9 @@ class GoalHead(nn.Module):
         node = F.linear(enc.lane_node_feature, w_node)  # (N, P, G1, H)
         node = node.index_select(2, enc.goal_node_index)  # (N, P, G, H)
         lane = F.linear(enc.lane_feature, w_lane)[:, :, None, :]  # (N, P, 1, H)
-        term = (node + lane).reshape(n, -1, node.shape[-1])
-        return term + F.linear(goal_xy / self.scale, w_goal, self.input.bias)
+        term = (node + lane).reshape(n, -1, node.shape[-1]) + F.linear(goal_xy / self.scale, w_goal, self.input.bias)
+        hist = self._history_term(enc)
+        return term if hist is None else term + hist
 
     def gathered_term(self, enc: SceneEncoding, goal_xy: torch.Tensor, index: torch.Tensor) -> torch.Tensor:
         """The same pre-activation at selected candidates only.
@@ -91,7 +102,9 @@ class GoalHead(nn.Module):
         nodes = torch.gather(enc.lane_node_feature.reshape(n, p * g1, d), 1, node_idx[..., None].expand(-1, -1, d))
         lanes = torch.gather(enc.lane_feature, 1, lane_idx[..., None].expand(-1, -1, enc.lane_feature.shape[-1]))
         goals = torch.gather(goal_xy, 1, index[..., None].expand(-1, -1, 2))
-        return F.linear(nodes, w_node) + F.linear(lanes, w_lane) + F.linear(goals / self.scale, w_goal, self.input.bias)
+        term = F.linear(nodes, w_node) + F.linear(lanes, w_lane) + F.linear(goals / self.scale, w_goal, self.input.bias)
+        hist = self._history_term(enc)
+        return term if hist is None else term + hist
 
     def query_term(self, query_xy: torch.Tensor) -> torch.Tensor:
         """(N, Q, 2) queries (own frame, metres) -> (N, Q, hidden) first-layer contribution."""
@@ -142,14 +155,15 @@ class CGPNet(nn.Module):
     """
 
     def __init__(self, d_big_h: int, hidden: int = 128, top_k: int = 5, conditional: bool = True,
-                 position_scale_m: float = 10.0) -> None:
+                 position_scale_m: float = 10.0, uses_history: bool = False) -> None:
         super().__init__()
         self.top_k = top_k
         self.conditional = conditional
-        self.a_seg = GoalHead(d_big_h, hidden, 1, False, position_scale_m)
-        self.a_reg = GoalHead(d_big_h, hidden, 2, False, position_scale_m)
-        self.b_seg = GoalHead(d_big_h, hidden, 1, conditional, position_scale_m)
-        self.b_reg = GoalHead(d_big_h, hidden, 2, conditional, position_scale_m)
+        h = uses_history
+        self.a_seg = GoalHead(d_big_h, hidden, 1, False, position_scale_m, h)
+        self.a_reg = GoalHead(d_big_h, hidden, 2, False, position_scale_m, h)
+        self.b_seg = GoalHead(d_big_h, hidden, 1, conditional, position_scale_m, h)
+        self.b_reg = GoalHead(d_big_h, hidden, 2, conditional, position_scale_m, h)
 
     # ----------------------------------------------------------------- distributions
     def log_prob(self, head: GoalHead, enc: SceneEncoding, goal_xy: torch.Tensor, goal_valid: torch.Tensor,
