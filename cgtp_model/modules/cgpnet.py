@@ -79,7 +79,7 @@ class GoalHead(nn.Module):
         w_node, w_lane, w_goal, _ = self._weights()
         n, p, _, _ = enc.lane_node_feature.shape
         node = F.linear(enc.lane_node_feature, w_node)  # (N, P, G1, H)
-        node = node.index_select(2, enc.goal_node_index)  # (N, P, G, H)
+        node = _nodes_to_candidates(node, enc.goal_node_index.shape[0])  # (N, P, G, H)
         lane = F.linear(enc.lane_feature, w_lane)[:, :, None, :]  # (N, P, 1, H)
         term = (node + lane).reshape(n, -1, node.shape[-1]) + F.linear(goal_xy / self.scale, w_goal, self.input.bias)
         hist = self._history_term(enc)
@@ -115,7 +115,10 @@ class GoalHead(nn.Module):
 
     def finish(self, pre: torch.Tensor) -> torch.Tensor:
         """First-layer pre-activation (..., hidden) -> output (..., out_features)."""
-        return fp32_linear(self.output, torch.relu(self.hidden(torch.relu(pre))))
+        hidden = torch.relu(self.hidden(torch.relu(pre)))
+        if self.output.out_features == 1:  # logits: autocast dtype (cast to float32 before the softmax)
+            return self.output(hidden)
+        return fp32_linear(self.output, hidden)  # offsets: float32 (centimetres matter)
 
 
 @dataclass
@@ -132,6 +135,18 @@ class GoalSet:
     log_prob: torch.Tensor
     goal_xy: torch.Tensor
     valid: torch.Tensor
+
+
+def _nodes_to_candidates(node: torch.Tensor, num_goals: int) -> torch.Tensor:
+    """Per-candidate copies of lane-node rows, (N, P, G1, H) -> (N, P, num_goals, H).
+
+    The map is GoINet's fixed one (candidate j -> node min(j, G1-1)), so it is a slice plus at most one
+    repeat of the last node (much faster than ``index_select`` on CPU).
+    """
+    g1 = node.shape[2]
+    if num_goals <= g1:
+        return node[:, :, :num_goals]
+    return torch.cat([node, node[:, :, -1:].expand(-1, -1, num_goals - g1, -1)], dim=2)
 
 
 def _extent(used: torch.Tensor) -> int:

@@ -74,10 +74,45 @@ class GTFNet(nn.Module):
         out, _ = self.decoder(torch.cat([self._other(other_prev_xy), static], dim=-1))
         return fp32_linear(self.f_traj, out) * self.scale
 
+    def _step_weights(self, static: torch.Tensor) -> list[tuple[torch.Tensor, ...]]:
+        """Per-layer GRU weights for stepping; layer 0's input projection of ``static`` is done once.
+
+        Returns, per layer, (w_ih, b_ih_total (R, 3H) or (3H,), w_hh, b_hh), where layer 0's w_ih only
+        covers the 2 "other position" inputs and its b_ih_total includes W_ih_static @ static.
+        """
+        layers: list[tuple[torch.Tensor, ...]] = []
+        for layer in range(self.decoder.num_layers):
+            w_ih = getattr(self.decoder, f"weight_ih_l{layer}")
+            b_ih = getattr(self.decoder, f"bias_ih_l{layer}")
+            w_hh = getattr(self.decoder, f"weight_hh_l{layer}")
+            b_hh = getattr(self.decoder, f"bias_hh_l{layer}")
+            if layer == 0:
+                b_ih = torch.nn.functional.linear(static, w_ih[:, 2:], b_ih)
+                w_ih = w_ih[:, :2]
+            layers.append((w_ih, b_ih, w_hh, b_hh))
+        return layers
+
+    @staticmethod
+    def _gru_cell(x: torch.Tensor, h: torch.Tensor, w_ih: torch.Tensor, b_ih: torch.Tensor, w_hh: torch.Tensor,
+                  b_hh: torch.Tensor) -> torch.Tensor:
+        """One GRU step, PyTorch's equations and gate order (r, z, n)."""
+        gi = torch.nn.functional.linear(x, w_ih) + b_ih
+        gh = torch.nn.functional.linear(h, w_hh, b_hh)
+        i_r, i_z, i_n = gi.chunk(3, dim=-1)
+        h_r, h_z, h_n = gh.chunk(3, dim=-1)
+        r = torch.sigmoid(i_r + h_r)
+        z = torch.sigmoid(i_z + h_z)
+        n = torch.tanh(i_n + r * h_n)
+        return (1.0 - z) * n + z * h
+
     def forward(self, goal_a: torch.Tensor, goal_b: torch.Tensor, s_a: torch.Tensor, s_b: torch.Tensor,
                 u_a: torch.Tensor, u_b: torch.Tensor, a_to_b: FrameTransform, b_to_a: FrameTransform,
                 num_steps: int) -> tuple[torch.Tensor, torch.Tensor]:
         """Joint step-wise rollout of R pairs, each agent seeing the other's *predicted* previous position.
+
+        The decoder's own weights are stepped with explicit GRU-cell equations so that the constant
+        part of the input ([goal, s^X, u^X]) is projected once, not once per step (same function as
+        ``nn.GRU``; tested against :meth:`teacher_forced`).
 
         Args:
             goal_a, goal_b: (R, 2) goals, own frames. s_a, s_b: (R, 2 d_H). u_a, u_b: (R, 2 hidden).
@@ -88,20 +123,22 @@ class GTFNet(nn.Module):
         """
         r = goal_a.shape[0]
         static = torch.cat([self._static(goal_a, s_a, u_a), self._static(goal_b, s_b, u_b)], dim=0)
+        weights = self._step_weights(static)
         zero = torch.zeros(r, 1, 2, dtype=goal_a.dtype, device=goal_a.device)
         # Other's position at delta-1 = its current position = its frame origin, moved into own frame.
-        prev_b_in_a = b_to_a.apply(zero)
-        prev_a_in_b = a_to_b.apply(zero)
-        hidden: torch.Tensor | None = None
+        prev_b_in_a = b_to_a.apply(zero)[:, 0]
+        prev_a_in_b = a_to_b.apply(zero)[:, 0]
+        hidden = [static.new_zeros(2 * r, self.decoder.hidden_size) for _ in weights]
         out_a, out_b = [], []
         for _ in range(num_steps):
-            other = torch.cat([prev_b_in_a, prev_a_in_b], dim=0)  # (2R, 1, 2)
-            step_in = torch.cat([self._other(other), static[:, None, :]], dim=-1)
-            out, hidden = self.decoder(step_in, hidden)
-            pos = fp32_linear(self.f_traj, out) * self.scale  # (2R, 1, 2)
+            x = self._other(torch.cat([prev_b_in_a, prev_a_in_b], dim=0))  # (2R, 2)
+            for layer, (w_ih, b_ih, w_hh, b_hh) in enumerate(weights):
+                hidden[layer] = self._gru_cell(x, hidden[layer], w_ih, b_ih, w_hh, b_hh)
+                x = hidden[layer]
+            pos = fp32_linear(self.f_traj, x) * self.scale  # (2R, 2)
             pos_a, pos_b = pos[:r], pos[r:]
             out_a.append(pos_a)
             out_b.append(pos_b)
-            prev_b_in_a = b_to_a.apply(pos_b)
-            prev_a_in_b = a_to_b.apply(pos_a)
-        return torch.cat(out_a, dim=1), torch.cat(out_b, dim=1)
+            prev_b_in_a = b_to_a.apply(pos_b[:, None])[:, 0]
+            prev_a_in_b = a_to_b.apply(pos_a[:, None])[:, 0]
+        return torch.stack(out_a, dim=1), torch.stack(out_b, dim=1)

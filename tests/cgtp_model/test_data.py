@@ -110,3 +110,20 @@ def test_missing_store_is_a_clear_error(tmp_path: Path) -> None:
 def test_lane_ids_can_be_skipped(tiny_store: Path) -> None:
     batch = next(iter(StoreDataset(tiny_store, batch_size=3, shuffle=False, lane_ids=False)))
     assert batch.a.goal_lane_segment_id.shape == (3, 0)
+
+
+@pytest.mark.unit
+def test_packed_batch_equals_the_original(tiny_store: Path) -> None:
+    from dataclasses import fields
+
+    from cgtp_model.data import pack_batch
+
+    batch = next(iter(StoreDataset(tiny_store, batch_size=5, shuffle=False)))
+    packed = pack_batch(batch)
+    for side in ("a", "b"):
+        for f in fields(getattr(batch, side)):
+            original, copy = getattr(getattr(batch, side), f.name), getattr(getattr(packed, side), f.name)
+            assert copy.dtype == original.dtype and torch.equal(copy, original), f.name
+    assert torch.equal(packed.has_future, batch.has_future) and packed.sample_id == batch.sample_id
+    storages = {getattr(packed.a, f.name).untyped_storage().data_ptr() for f in fields(packed.a)}
+    assert len(storages) <= 4

@@ -56,7 +56,7 @@ def test_unlabelled_samples_do_not_count(batch: PairBatch) -> None:
     first = PairBatch(batch.a, batch.b, batch.has_future.clone(), batch.is_junction, batch.sample_id)
     first.has_future[:] = False
     none = compute_losses(out, first, LossConfig())
-    assert float(none.total) == 0.0
+    assert float(none.total.detach()) == 0.0
 
 
 @pytest.mark.unit
@@ -77,14 +77,15 @@ def test_goal_loss_is_small_when_the_mass_is_on_the_positive(batch: PairBatch) -
 def test_one_batch_overfit_drops_the_loss_tenfold(tiny_store: Path) -> None:
     # One positive per agent, so that every term can approach zero (with 5 positives the BCE on a softmax
     # has a floor of -log(1/5) per agent). Two samples: the tiny store's lanes are identical in every
-    # sample, so A's goal head sees the sample only through the lanes' global (attention) feature.
+    # sample, so A's goal head sees the sample only through the lanes' global (attention) feature; it
+    # plateaus near a tenth of the start for ~250 steps, then drops to ~1e-3 (deterministic on CPU).
     batch = next(iter(StoreDataset(tiny_store, batch_size=2, shuffle=False)))
     torch.manual_seed(0)
     config = LossConfig(num_positives=1)
     model = CGTPModel(TINY_DIMS, ModelConfig(), config)
-    opt = torch.optim.Adam(model.parameters(), lr=3e-3)
+    opt = torch.optim.Adam(model.parameters(), lr=1e-3)
     losses = []
-    for _ in range(200):
+    for _ in range(400):
         terms = compute_losses(model(batch), batch, config)
         opt.zero_grad()
         terms.total.backward()
