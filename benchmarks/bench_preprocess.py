@@ -1,10 +1,9 @@
 """Preprocessing throughput, speedup, peak RSS per worker and bytes per sample (SPEC section 8).
 
-Generates a city-scale synthetic map (``cgtp_data.synth.road_network``, ``MapSize.CITY``: more than
-5,000 lane segments), written as an Argoverse 1 vector map, and Argoverse 1 sequence CSVs of
-vehicles driving along its lanes (AGENT, AV on a neighbouring lane or behind, 20-35 other tracks
-with dropped detections and late starts). Then it runs the real pipeline (Argoverse 1 adapter,
-``build_sample``, shard writer) at -j 1 and -j 2, each run in a fresh process, for two scene counts
+Generates a city-scale synthetic map (``MapSize.CITY``: 7,546 lane segments) and mixed interactive
+scenes with the real generator (``cgtp-synth``), in the Argoverse 1 layout. Then it runs the real
+pipeline (Argoverse 1 adapter, ``build_sample``, shard writer) at -j 1 and -j 2, each run in a fresh
+process, for two scene counts
 (RSS must stay flat in the number of scenes), and prints one table.
 
 Usage::
@@ -26,85 +25,20 @@ import tempfile
 import time
 from pathlib import Path
 
-import numpy as np
-
-CITY = "PIT"
-MAP_NAME = "pruned_argoverse_PIT_10314_vector_map.xml"
-T_STEPS = 50
-DT_S = 0.1
-
-
-def _route(graph, lane_id: int, rng: np.random.Generator, min_len_m: float) -> np.ndarray:  # type: ignore[no-untyped-def]
-    """Centerline points of a successor walk from ``lane_id`` at least ``min_len_m`` long."""
-    pts = [graph.lane(lane_id).centerline]
-    length = graph.lane(lane_id).length_m
-    current = lane_id
-    for _ in range(50):
-        if length >= min_len_m:
-            break
-        succ = graph.successors(current)
-        if not succ:
-            break
-        current = int(rng.choice(succ))
-        pts.append(graph.lane(current).centerline[1:])
-        length += graph.lane(current).length_m
-    return np.concatenate(pts)
-
-
-def _along(route: np.ndarray, s: np.ndarray) -> np.ndarray:
-    d = np.sqrt((np.diff(route, axis=0) ** 2).sum(axis=1))
-    arc = np.concatenate([[0.0], np.cumsum(d)])
-    s = np.clip(s, 0.0, arc[-1])
-    return np.stack([np.interp(s, arc, route[:, 0]), np.interp(s, arc, route[:, 1])], axis=1)
+from cgtp_data.datasets.synthetic.sidecar import DATA_DIR, MAP_DIR
 
 
 def generate(out: Path, num_scenes: int, seed: int = 0) -> tuple[Path, Path, int]:
-    """Write the city map and ``num_scenes`` CSVs under ``out``; returns (data dir, map dir, lane count)."""
-    from cgtp_data.synth.map_writer import write_map_xml
+    """``cgtp-synth`` on the city map (> 5,000 lane segments): mixed interactive scenes in the Argoverse 1
+    layout under ``out``; returns (data dir, map dir, lane count)."""
+    from cgtp_data.synth import generate as synth_generate
+    from cgtp_data.synth.config import KindChoice, SynthConfig
     from cgtp_data.synth.road_network import MapSize, cached_map
 
-    smap = cached_map(MapSize.CITY)
-    graph = smap.graph
-    data, maps = out / "data", out / "map"
-    data.mkdir(parents=True, exist_ok=True)
-    maps.mkdir(parents=True, exist_ok=True)
-    write_map_xml(graph, maps / MAP_NAME)
-    rng = np.random.default_rng(seed)
-    lane_ids = np.asarray(graph.lane_ids)
-    t = np.arange(T_STEPS) * DT_S
-    t0 = 315969629.0
-    for k in range(num_scenes):
-        start = int(rng.choice(lane_ids))
-        centre = graph.lane(start).centerline[0]
-        tracks = []
-        speed = rng.uniform(4.0, 15.0)
-        route = _route(graph, start, rng, 40.0 + speed * 5.0)
-        tracks.append(("AGENT", _along(route, speed * t), np.ones(T_STEPS, bool)))
-        neighbour = graph.lane(start).right_neighbor or graph.lane(start).left_neighbor
-        if neighbour is not None and neighbour in graph:
-            av_route, av_s0 = _route(graph, neighbour, rng, 120.0), 0.0
-        else:
-            av_route, av_s0 = route, -8.0
-        av_speed = speed * rng.uniform(0.8, 1.2)
-        tracks.append(("AV", _along(av_route, av_s0 + 10.0 + av_speed * t), np.ones(T_STEPS, bool)))
-        near = [c.lane_id for c in graph.lanes_near(centre, 60.0)] or [start]
-        for _ in range(int(rng.integers(20, 36))):
-            lane = int(rng.choice(near))
-            v = rng.uniform(0.0, 15.0)
-            xy = _along(_route(graph, lane, rng, 120.0), rng.uniform(0, 20) + v * t)
-            valid = rng.random(T_STEPS) > 0.1
-            first = int(rng.integers(0, 30)) if rng.random() < 0.3 else 0
-            valid[:first] = False
-            tracks.append(("OTHERS", xy, valid))
-        lines = ["TIMESTAMP,TRACK_ID,OBJECT_TYPE,X,Y,CITY_NAME"]
-        for step in range(T_STEPS):
-            for j, (kind, xy, valid) in enumerate(tracks):
-                if valid[step]:
-                    x, y = xy[step] + rng.normal(0.0, 0.03, 2)
-                    track_id = f"00000000-0000-0000-0000-{j:012d}"
-                    lines.append(f"{t0 + step * DT_S:.6f},{track_id},{kind},{x:.4f},{y:.4f},{CITY}")
-        (data / f"{k:07d}.csv").write_text("\n".join(lines) + "\n")
-    return data, maps, len(graph)
+    synth_generate(
+        SynthConfig(out_dir=out, num_scenes=num_scenes, seed=seed, kind=KindChoice.MIXED, jobs=2, map_size=MapSize.CITY)
+    )
+    return out / DATA_DIR, out / MAP_DIR, len(cached_map(MapSize.CITY).graph)
 
 
 def run_one(data: Path, maps: Path, out: Path, jobs: int) -> dict[str, float]:
