@@ -31,6 +31,9 @@ class ModelName(Enum):
 
     CGTP = "cgtp"
     TNT = "tnt"
+    LSTM_ED = "lstm-ed"
+    VECTORNET_NOGNN = "vectornet-nognn"
+    VECTORNET = "vectornet"
 
 
 @dataclass(frozen=True)
@@ -43,7 +46,8 @@ class ModelConfig:
         mlp_hidden: hidden units of the four CGPNet MLPs (3 layers each).
         gru_hidden: hidden units of the GTFNet encoder (per direction) and decoder.
         gru_layers: layers of the encoder (bidirectional) and decoder (unidirectional) GRUs.
-        top_k: goals kept per agent (𝒦 = 5 gives 25 pairs).
+        top_k: goals kept per agent (𝒦 = 5 gives 25 pairs); for the regression baselines (LSTM-ED,
+            VectorNet), the number of regressed modes per agent (5 x 5 = 25 pairs; 1 = single mode).
         position_scale_m: positions fed to the MLP heads and GRUs are divided by this (metres), and
             the trajectory head's output multiplied by it; a fixed input normalisation.
         goal_uses_history: also feed s_i^X to the four goal heads (not in the paper; off by default).

@@ -8,6 +8,11 @@
   constant-velocity baseline) over a store and computes the metrics of SPEC section 5 with the
   functions of :mod:`cgtp_model.metrics` (joint minADE/minFDE/MR at 2 m, OR of the top pair, CR
   where lane ids allow, per-agent marginal metrics, official single-agent Argoverse forms at K = 6).
+- :func:`compute_waymo_metrics`: on a store whose manifest dataset is ``waymo``, also the Waymo forms
+  (SPEC section 5): the 10 Hz rollout is read at 2 Hz (future steps 4, 9, ..., 79), the ground truth
+  is each agent's ``history_xy`` + ``future_xy`` in its own frame (current step ``T_obs - 1``, heading
+  pi/2, speed ``|velocity_xy|``), and the best 6 pairs by score give the speed-scaled miss rate,
+  minADE and minFDE at 3 / 5 / 8 s, mAP under both bucket versions, and Waymo's true-box overlap.
 """
 
 from __future__ import annotations
@@ -29,6 +34,7 @@ from tqdm import tqdm
 from cgtp_model import metrics as M
 from cgtp_model.config import InferConfig
 from cgtp_model.data import PairBatch, StoreDataset, make_loader
+from cgtp_model.metrics.waymo import WAYMO_MAX_PREDICTIONS
 from cgtp_model.modules.frames import agent_to_world, frame_transform
 from cgtp_model.outputs import PairPrediction
 
@@ -36,6 +42,8 @@ logger = logging.getLogger(__name__)
 
 PREDICTIONS_FILE: Final = "predictions.parquet"
 METRICS_FILE: Final = "metrics.json"
+WAYMO_DATASET: Final = "waymo"
+"""Manifest ``dataset`` value that switches on the Waymo forms of the metrics."""
 
 
 class Predictor(Protocol):
@@ -81,6 +89,7 @@ class PredictionAccumulator:
 
     goals_per_lane: int
     goal_spacing_m: float
+    dataset: str = ""
     chunks: dict[str, list[np.ndarray]] = field(default_factory=dict)
     sample_ids: list[str] = field(default_factory=list)
 
@@ -104,6 +113,9 @@ class PredictionAccumulator:
         self._add("gt_valid", torch.stack([a.future_valid, b.future_valid], dim=1) & batch.has_future[:, None, None])
         self._add("labelled", batch.has_future)
         self._add("box", torch.stack([a.box_length_width, b.box_length_width], dim=1))
+        self._add("hist", torch.stack([a.history_xy, b.history_xy], dim=1))
+        self._add("hist_valid", torch.stack([a.history_valid, b.history_valid], dim=1))
+        self._add("velocity", torch.stack([a.velocity_xy, b.velocity_xy], dim=1))
         # CR needs A's lanes: snap the top pair's endpoints (both in A's frame) per batch, keep the result.
         top = pred.score.argmax(dim=1)
         rows = torch.arange(len(batch), device=top.device)
@@ -134,8 +146,12 @@ def _nan_to_none(x: float) -> float | None:
     return None if x is None or (isinstance(x, float) and math.isnan(x)) else float(x)
 
 
-def compute_metrics(arrays: dict[str, np.ndarray], miss_threshold_m: float = 2.0) -> dict[str, Any]:
-    """Metrics of SPEC section 5 over the labelled samples of ``arrays`` (see :class:`PredictionAccumulator`)."""
+def compute_metrics(arrays: dict[str, np.ndarray], miss_threshold_m: float = 2.0,
+                    dataset: str | None = None) -> dict[str, Any]:
+    """Metrics of SPEC section 5 over the labelled samples of ``arrays`` (see :class:`PredictionAccumulator`).
+
+    ``dataset == "waymo"`` adds the ``"waymo"`` block of :func:`compute_waymo_metrics`.
+    """
     lab = arrays["labelled"].astype(bool)
     out: dict[str, Any] = {"num_samples": int(lab.size), "num_labelled": int(lab.sum())}
     if not lab.any():
@@ -183,7 +199,114 @@ def compute_metrics(arrays: dict[str, np.ndarray], miss_threshold_m: float = 2.0
             entry["brier_minFDE"] = _nan_to_none(float(np.nanmean(res.brier_min_fde_m)))
         official[name] = entry
     out["argoverse_official"] = official
+    if dataset == WAYMO_DATASET:
+        out["waymo"] = compute_waymo_metrics(arrays)
     return out
+
+
+def _per_step(values: np.ndarray, steps: tuple[M.StepThresholds, ...], mean: float) -> dict[str, float | None]:
+    """``{"3s": v, "5s": v, "8s": v, "mean": v}`` of one value per measurement step."""
+    out: dict[str, float | None] = {f"{cfg.seconds():g}s": _nan_to_none(float(v)) for cfg, v in zip(steps, values,
+                                                                                                   strict=True)}
+    out["mean"] = _nan_to_none(mean)
+    return out
+
+
+def waymo_ground_truth(arrays: dict[str, np.ndarray]) -> M.WaymoGroundTruth:
+    """The pair's 10 Hz tracks for the Waymo forms, from the labelled samples of ``arrays``.
+
+    Each agent in its own frame: ``history_xy`` + ``future_xy`` with their validity, current step
+    ``T_obs - 1`` (10 for Waymo), current heading pi/2 (the frame's +y), current speed ``|velocity_xy|``;
+    other headings and speeds are estimated from the positions (:meth:`WaymoGroundTruth.build`).
+    """
+    lab = arrays["labelled"].astype(bool)
+    hist, hist_valid = arrays["hist"][lab].astype(np.float64), arrays["hist_valid"][lab].astype(bool)
+    xy = np.concatenate([hist, arrays["gt"][lab].astype(np.float64)], axis=2)  # (N, 2, T_obs + T_fut, 2)
+    valid = np.concatenate([hist_valid, arrays["gt_valid"][lab].astype(bool)], axis=2)
+    speed = np.hypot(arrays["velocity"][lab][..., 0], arrays["velocity"][lab][..., 1]).astype(np.float64)
+    return M.WaymoGroundTruth.build(xy, valid, current_index=hist.shape[2] - 1, current_speed_mps=speed,
+                                    current_heading_rad=np.full(speed.shape, math.pi / 2))
+
+
+def compute_waymo_metrics(arrays: dict[str, np.ndarray],
+                          max_predictions: int = WAYMO_MAX_PREDICTIONS) -> dict[str, Any]:
+    """The Waymo forms (SPEC section 5) over the labelled samples of ``arrays``, at 2 Hz.
+
+    - predictions and ground truth are read at 2 Hz (:func:`~cgtp_model.metrics.subsample_future_to_prediction_rate`);
+      measurement steps 5, 9, 15 (3, 5, 8 s) are kept where the future reaches them;
+    - ``MR`` / ``minADE`` / ``minFDE``: :func:`~cgtp_model.metrics.waymo_displacement_metrics` on the
+      ``max_predictions`` (6) best-scored pairs (after NMS when the evaluation ran with ``--k 6``);
+    - ``mAP_buckets_waymo-2021`` (the paper's era) and ``mAP_buckets_waymo-2024-03``:
+      :func:`~cgtp_model.metrics.waymo_mean_average_precision` with each bucket version;
+    - ``overlap_rate_waymo_true_boxes``: Waymo's own overlap (not the paper's ``OR``), the top pair's
+      predicted boxes against the *true* boxes of the pair's two agents (the store keeps no future of
+      other objects), world frame, true headings estimated from the true motion, up to each step.
+    """
+    lab = arrays["labelled"].astype(bool)
+    out: dict[str, Any] = {"num_samples": int(lab.sum())}
+    if not lab.any():
+        return out
+    gt = waymo_ground_truth(arrays)
+    num_steps = gt.num_prediction_steps
+    steps = tuple(cfg for cfg in M.WAYMO_STEP_THRESHOLDS if cfg.measurement_step < num_steps)
+    out.update(prediction_hz=gt.prediction_hz, current_index=gt.current_index, prediction_steps=num_steps)
+    if not steps:
+        out["skipped"] = (f"the future has {num_steps} steps at {gt.prediction_hz} Hz; the first Waymo "
+                          f"measurement step is {M.WAYMO_STEP_THRESHOLDS[0].measurement_step}")
+        return out
+    score = arrays["score"][lab].astype(np.float64)
+    k = min(max_predictions, score.shape[1])
+    out["K"] = k
+
+    def at_2hz(name_a: str, name_b: str) -> np.ndarray:
+        pred = np.stack([arrays[name_a][lab], arrays[name_b][lab]], axis=2)  # (N, K, 2, T, 2)
+        return M.subsample_future_to_prediction_rate(pred, axis=-2, track_hz=gt.track_hz,
+                                                     prediction_hz=gt.prediction_hz)[..., :num_steps, :]
+
+    pred = at_2hz("traj_a", "traj_b")
+    disp = M.waymo_displacement_metrics(pred, score, gt, steps, max_predictions=k)
+    out["MR"] = _per_step(disp.miss_rate, steps, disp.miss_rate_mean)
+    out["minADE"] = _per_step(disp.min_ade_mean_m, steps, disp.min_ade_mean_over_steps_m)
+    out["minFDE"] = _per_step(disp.min_fde_mean_m, steps, disp.min_fde_mean_over_steps_m)
+    out["num_evaluated"] = {f"{cfg.seconds():g}s": int(np.isfinite(disp.miss[:, j]).sum())
+                            for j, cfg in enumerate(steps)}
+    for version in M.BucketVersion:
+        res = M.waymo_mean_average_precision(pred, score, gt, version, steps, max_predictions=k)
+        entry = _per_step(res.map_per_step, steps, res.map)
+        entry_any: dict[str, Any] = dict(entry)
+        classified = res.buckets[res.buckets >= 0]
+        entry_any["samples_per_bucket"] = {M.TrajectoryType(int(t)).name.lower(): int((classified == t).sum())
+                                           for t in np.unique(classified)}
+        out[f"mAP_buckets_{version.value}"] = entry_any
+    out["overlap_rate_waymo_true_boxes"] = _waymo_true_box_overlap(arrays, lab, gt, at_2hz("traj_a_world",
+                                                                                           "traj_b_world"),
+                                                                   score, steps)
+    return out
+
+
+def _waymo_true_box_overlap(arrays: dict[str, np.ndarray], lab: np.ndarray, gt: M.WaymoGroundTruth,
+                            pred_world: np.ndarray, score: np.ndarray,
+                            steps: tuple[M.StepThresholds, ...]) -> dict[str, Any]:
+    """Waymo's overlap against the pair's true boxes (world frame), per measurement step (up to it)."""
+    w2a = arrays["world_to_agent"][lab].astype(np.float64)  # (N, 2, 3)
+    box = arrays["box"][lab].astype(np.float64)  # (N, 2, 2)
+    c = gt.current_index
+    fut = gt.track_index(np.arange(gt.num_prediction_steps))  # track indices of the 2 Hz steps
+    true_xy = np.stack([M.agent_to_world_xy(gt.xy[:, i, fut], w2a[:, i]) for i in range(2)], axis=1)  # (N, 2, S, 2)
+    true_heading = np.stack([M.agent_to_world_heading(gt.heading_rad[:, i, fut], w2a[:, i]) for i in range(2)],
+                            axis=1)  # (N, 2, S)
+    lw = np.broadcast_to(box[:, :, None, :], (*true_heading.shape, 2))
+    scene_boxes = np.concatenate([true_xy, true_heading[..., None], lw], axis=-1)  # (N, 2, S, 5)
+    n = scene_boxes.shape[0]
+    self_index = np.broadcast_to(np.arange(2), (n, 2))
+    rates = []
+    for cfg in steps:
+        res = M.waymo_true_box_overlap_rate(pred_world, score, box, scene_boxes, gt.valid[:, :, fut], self_index,
+                                            present_at_current=gt.valid[:, :, c], last_step=cfg.measurement_step)
+        rates.append(res.overlap_rate)
+    entry: dict[str, Any] = dict(_per_step(np.asarray(rates), steps, float(np.mean(rates))))
+    entry["objects"] = "the pair's two agents (the store has no future of other objects)"
+    return entry
 
 
 def _fixed(values: np.ndarray, leaf: pa.DataType) -> pa.Array:
@@ -232,7 +355,8 @@ def run_inference(predictor: Predictor, store: Path | str, config: InferConfig, 
     """Predict every sample of ``store`` (store order) and accumulate arrays."""
     dataset = StoreDataset(store, batch_size=config.batch_size, shuffle=False, rank=0, world_size=1,
                            limit=limit_units)
-    acc = PredictionAccumulator(dataset.dims.goals_per_lane, dataset.dims.goal_spacing_m)
+    acc = PredictionAccumulator(dataset.dims.goals_per_lane, dataset.dims.goal_spacing_m,
+                                dataset=dataset.info.manifest.dataset)
     loader = make_loader(dataset)
     total = sum(u[2] for u in dataset.epoch_units())
     autocast = torch.autocast(device.type, dtype=torch.bfloat16, enabled=config.amp)
@@ -255,7 +379,7 @@ def evaluate(predictor: Predictor, store: Path | str, config: InferConfig, devic
     acc = run_inference(predictor, store, config, device, progress=progress)
     elapsed = time.perf_counter() - start
     arrays = acc.arrays()
-    metrics = compute_metrics(arrays)
+    metrics = compute_metrics(arrays, dataset=acc.dataset)
     metrics.update(extra or {})
     metrics["store"] = str(store)
     metrics["nms_threshold_m"] = config.nms_threshold_m

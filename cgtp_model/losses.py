@@ -20,12 +20,16 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import torch
 
 from cgtp_model.config import LossConfig
 from cgtp_model.data import AgentBatch, PairBatch
 from cgtp_model.outputs import TrainOutput
+
+if TYPE_CHECKING:
+    from cgtp_model.baselines.regression import ModeRegressionOutput
 
 LOG_ONE_MINUS_EPS = math.log1p(-1e-6)
 
@@ -97,8 +101,16 @@ def trajectory_loss(traj: torch.Tensor, agent: AgentBatch, sample_mask: torch.Te
     return _masked_mean(sq, agent.future_valid & sample_mask[:, None])
 
 
-def compute_losses(out: TrainOutput, batch: PairBatch, config: LossConfig) -> LossTerms:
-    """All terms for one batch; switched-off terms are zero and take no part in the total."""
+def compute_losses(out: TrainOutput | ModeRegressionOutput, batch: PairBatch, config: LossConfig) -> LossTerms:
+    """All terms for one batch; switched-off terms are zero and take no part in the total.
+
+    The regression baselines' outputs go to their own winner-takes-all terms
+    (:func:`cgtp_model.baselines.regression.regression_losses`).
+    """
+    if not isinstance(out, TrainOutput):
+        from cgtp_model.baselines.regression import regression_losses
+
+        return regression_losses(out, batch, config)
     mask = batch.labelled
     zero = out.a_log_prob.new_zeros(())
     goal_a = (goal_loss(out.a_log_prob, out.a_positive_index, out.a_positive_offset, batch.a, mask,

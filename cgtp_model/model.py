@@ -16,11 +16,14 @@ Training queries (decision, see docs/model.md):
 
 from __future__ import annotations
 
+from typing import TypeAlias
+
 import torch
 from torch import nn
 
 from cgtp_data.store.schema import F_A, F_L, StoreDims
-from cgtp_model.config import LossConfig, ModelConfig
+from cgtp_model.baselines.regression import MarginalRegressionModel
+from cgtp_model.config import LossConfig, ModelConfig, ModelName
 from cgtp_model.data import AgentBatch, PairBatch
 from cgtp_model.modules.cgpnet import NEG_LOGIT, CGPNet
 from cgtp_model.modules.frames import FrameTransform, frame_transform
@@ -46,7 +49,7 @@ class CGTPModel(nn.Module):
         self.dims = dims
         self.config = config
         self.loss_config = loss
-        self.goinet = GoINet(F_A, F_L, config.d_h, config.num_graph_layers)
+        self.goinet = GoINet(F_A, F_L, config.d_h, config.num_graph_layers, config.position_scale_m)
         self.cgpnet = CGPNet(self.goinet.d_big_h, config.mlp_hidden, config.top_k, conditional,
                              config.position_scale_m, config.goal_uses_history)
         self.gtfnet = GTFNet(self.goinet.history_features, config.gru_hidden, config.gru_layers,
@@ -168,12 +171,28 @@ class CGTPModel(nn.Module):
         )
 
 
-def build_model(name: str, dims: StoreDims, config: ModelConfig, loss: LossConfig) -> CGTPModel:
-    """The trainable model named ``name`` (``cgtp`` or ``tnt``)."""
-    if name == "cgtp":
+TrainableModel: TypeAlias = CGTPModel | MarginalRegressionModel
+"""What ``cgtp-train`` trains: ``forward`` (teacher-forced outputs for the losses) and ``predict``."""
+
+
+def build_model(name: str, dims: StoreDims, config: ModelConfig, loss: LossConfig) -> TrainableModel:
+    """The trainable model named ``name`` (a :class:`~cgtp_model.config.ModelName` value)."""
+    if name == ModelName.CGTP.value:
         return CGTPModel(dims, config, loss)
-    if name == "tnt":
+    if name == ModelName.TNT.value:
         from cgtp_model.baselines.tnt import TNTModel
 
         return TNTModel(dims, config, loss)
-    raise ValueError(f"unknown model {name!r}; choose cgtp or tnt")
+    if name == ModelName.LSTM_ED.value:
+        from cgtp_model.baselines.lstm_ed import LSTMEDModel
+
+        return LSTMEDModel(dims, config, loss)
+    if name == ModelName.VECTORNET_NOGNN.value:
+        from cgtp_model.baselines.vectornet_nognn import VectorNetNoGNNModel
+
+        return VectorNetNoGNNModel(dims, config, loss)
+    if name == ModelName.VECTORNET.value:
+        from cgtp_model.baselines.vectornet import VectorNetModel
+
+        return VectorNetModel(dims, config, loss)
+    raise ValueError(f"unknown model {name!r}; choose one of {[m.value for m in ModelName]}")

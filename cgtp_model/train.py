@@ -48,7 +48,7 @@ from cgtp_model.config import RunConfig
 from cgtp_model.data import PairBatch, StoreDataset, make_loader
 from cgtp_model.infer import compute_metrics, run_inference
 from cgtp_model.losses import LossTerms, compute_losses
-from cgtp_model.model import CGTPModel, build_model
+from cgtp_model.model import TrainableModel, build_model
 
 logger = logging.getLogger(__name__)
 
@@ -158,7 +158,7 @@ def load_checkpoint(path: Path, map_location: str | torch.device = "cpu") -> dic
     return state
 
 
-def model_from_checkpoint(state: dict[str, Any], device: torch.device | str = "cpu") -> CGTPModel:
+def model_from_checkpoint(state: dict[str, Any], device: torch.device | str = "cpu") -> TrainableModel:
     """Rebuild the trained model of a checkpoint (dims and config come from the checkpoint)."""
     from cgtp_data.store.schema import StoreDims
 
@@ -249,7 +249,7 @@ def _tensorboard(out_dir: Path) -> Any:
     return SummaryWriter(str(out_dir / "tensorboard"))
 
 
-def validate(model: CGTPModel, store: Path, config: RunConfig, device: torch.device,
+def validate(model: TrainableModel, store: Path, config: RunConfig, device: torch.device,
              limit_units: int | None = None, progress: bool = False) -> dict[str, float]:
     """Validation losses (teacher-forced) and joint metrics at K = 25 on ``store``."""
     model.eval()

@@ -1,4 +1,6 @@
-"""``cgtp-train``: train CGTP or the TNT baseline from a feature store (argument parsing only).
+"""``cgtp-train``: train CGTP or a baseline (TNT, LSTM-ED, VectorNet(noGNN), VectorNet) from a feature store.
+
+Argument parsing only.
 
 All logic lives in :func:`cgtp_model.train.train`; this module turns argv into a
 :class:`~cgtp_model.train.TrainRequest`, prints a one-screen summary and returns an exit code.
@@ -14,7 +16,7 @@ from pathlib import Path
 
 from cgtp_data.errors import CgtpError
 from cgtp_model.cli._common import EXIT_OK, EXIT_USAGE, ensure_sample_store, setup_logging
-from cgtp_model.config import DEFAULT_TRAIN_CONFIG, ModelName, load_run_config
+from cgtp_model.config import DEFAULT_TRAIN_CONFIG, PIPELINES_DIR, ModelName, load_run_config
 
 SAMPLE_EPOCHS = 2
 """Epochs of the brief run on the built-in sample (no --shards and no --epochs)."""
@@ -27,17 +29,29 @@ def _positive(text: str) -> int:
     return value
 
 
+def default_config_path(model_name: str | None) -> Path:
+    """``pipelines/train_<model>.toml`` of ``--model`` (``-`` read as ``_``), else ``pipelines/train_cgtp.toml``."""
+    if model_name is not None:
+        path = PIPELINES_DIR / f"train_{model_name.replace('-', '_')}.toml"
+        if path.is_file():
+            return path
+    return DEFAULT_TRAIN_CONFIG
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="cgtp-train",
-        description="Train CGTP (or the TNT baseline) on a feature store. Defaults are the paper's: Adam, lr 5e-3 "
+        description="Train CGTP or a baseline (TNT, LSTM-ED, VectorNet(noGNN), VectorNet) on a feature store. "
+                    "Defaults are the paper's: Adam, lr 5e-3 "
                     "halved every 30 epochs, batch 64. With no --shards, trains briefly on the store built from "
                     "the built-in synthetic sample (RUN_DIR/sample_store, built by cgtp-preprocess).",
         allow_abbrev=False, formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     p.add_argument("--shards", type=Path, default=None, help="training store (directory with manifest.json)")
     p.add_argument("--val-shards", type=Path, default=None, help="validation store; adds val losses and joint "
                                                                   "minADE/minFDE/MR per epoch")
-    p.add_argument("--config", type=Path, default=DEFAULT_TRAIN_CONFIG, help="run config TOML")
+    p.add_argument("--config", type=Path, default=None,
+                   help="run config TOML (default: pipelines/train_<model>.toml for --model, else "
+                        "pipelines/train_cgtp.toml)")
     p.add_argument("--model", choices=[m.value for m in ModelName], default=None,
                    help="method to train (default: the config's model_name)")
     p.add_argument("--epochs", type=_positive, default=None, help="epochs (default: config; 2 on the sample)")
@@ -68,7 +82,7 @@ def main(argv: list[str] | None = None) -> int:
     from cgtp_model.train import TrainRequest, train
 
     try:
-        config = load_run_config(args.config)
+        config = load_run_config(args.config or default_config_path(args.model))
         train_over = {k: v for k, v in {
             "epochs": args.epochs, "batch_size": args.batch_size, "lr": args.lr, "num_workers": args.num_workers,
             "seed": args.seed, "amp": args.amp, "compile": args.compile,

@@ -25,6 +25,7 @@ import math
 import torch
 from torch import nn
 
+from cgtp_data.store.schema import F_A
 from cgtp_model.outputs import SceneEncoding
 
 
@@ -53,6 +54,17 @@ def _extent(used: torch.Tensor) -> int:
     """1 + the last True index of a 1-D bool tensor (at least 1)."""
     idx = torch.nonzero(used)
     return int(idx[-1, 0]) + 1 if idx.numel() else 1
+
+
+def _input_scale(num_features: int, position_scale_m: float) -> torch.Tensor:
+    """(F,) multipliers of a vector's features: the 4 coordinates by 1/scale, the last (polyline
+    index) by 1/10; agent vectors' time step (column 4 of 7) by 1/10; flags and types unchanged."""
+    scale = torch.ones(num_features)
+    scale[:4] = 1.0 / position_scale_m
+    scale[-1] = 0.1
+    if num_features == F_A:
+        scale[4] = 0.1
+    return scale
 
 
 class LocalGraphLayer(nn.Module):
@@ -126,8 +138,14 @@ class GoINet(nn.Module):
         d_h: first-layer half width (16). num_layers: L (3).
     """
 
-    def __init__(self, agent_features: int, lane_features: int, d_h: int = 16, num_layers: int = 3) -> None:
+    def __init__(self, agent_features: int, lane_features: int, d_h: int = 16, num_layers: int = 3,
+                 position_scale_m: float = 10.0) -> None:
         super().__init__()
+        # Fixed input scaling: coordinates / position_scale_m, time steps and polyline indices / 10.
+        # Raw metres (tens to a hundred) would dominate the first Linear, and its LayerNorm would then
+        # normalise the magnitude away, hiding speed and distance from every polyline feature.
+        self.register_buffer("agent_scale", _input_scale(agent_features, position_scale_m), persistent=False)
+        self.register_buffer("lane_scale", _input_scale(lane_features, position_scale_m), persistent=False)
         self.agent_graph = LocalGraph(agent_features, d_h, num_layers)
         self.lane_graph = LocalGraph(lane_features, d_h, num_layers)
         self.d_big_h = self.agent_graph.out_features
@@ -156,6 +174,8 @@ class GoINet(nn.Module):
             agent_vectors: (N, O1, Tv, F_A) float32, own frame; agent_vectors_valid (N, O1, Tv) bool.
             lane_vectors: (N, P, G1, F_L) float32, own frame; lane_vectors_valid (N, P, G1) bool.
         """
+        agent_vectors = agent_vectors * self.agent_scale
+        lane_vectors = lane_vectors * self.lane_scale
         _, agent_local = self.agent_graph(agent_vectors, agent_vectors_valid)
         # Lane slots / tail nodes invalid in the whole batch give zeros: run the graph on the used block only.
         n, p, g1 = lane_vectors_valid.shape

@@ -101,7 +101,7 @@ def test_conditional_head_reacts_to_the_query(batch: PairBatch) -> None:
                                                       enc_b.lane_feature)), enc_b.goal_node_index)
     goals2, valid2 = torch.cat([b.goal_xy, b.goal_xy]), torch.cat([b.goal_valid, b.goal_valid])
     opt = torch.optim.Adam(cgp.b_seg.parameters(), lr=3e-3)
-    for _ in range(120):
+    for _ in range(250):
         lp = cgp.log_prob(cgp.b_seg, enc2, goals2, valid2, queries)[:, 0]
         loss = -lp.gather(1, targets[:, None]).mean()
         opt.zero_grad()
