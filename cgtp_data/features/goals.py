@@ -56,9 +56,8 @@ def _lane_arrays(graph: LaneGraph, lane_id: int) -> _LaneArrays:
     entry = cache.get(lane_id)
     if entry is None:
         cl = graph.lane(lane_id).centerline
-        d = np.diff(cl, axis=0)
-        cum = np.concatenate([[0.0], np.cumsum(np.sqrt((d * d).sum(axis=1)))])
-        entry = cache[lane_id] = (cl[:, 0].copy(), cl[:, 1].copy(), cum, float(cum[-1]), lane_flag_bits(graph, lane_id))
+        cum = graph.arc_lengths_m(lane_id)
+        entry = cache[lane_id] = (cl[:, 0], cl[:, 1], cum, float(cum[-1]), lane_flag_bits(graph, lane_id))
     return entry
 
 

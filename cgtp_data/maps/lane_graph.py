@@ -135,6 +135,11 @@ class LaneGraph:
             length = self._length_cache[lane_id] = self._lanes[lane_id].length_m
         return length
 
+    def arc_lengths_m(self, lane_id: int) -> NDArrayF64:
+        """(N,) float64 arc length of each centerline point from the lane's start, metres."""
+        first, count = self._first_seg[lane_id]
+        return np.append(self._seg_s0[first : first + count], self._length_cache[lane_id])
+
     def successors(self, lane_id: int) -> tuple[int, ...]:
         """Successor ids that exist in this map (dangling references are dropped)."""
         return tuple(s for s in self._lanes[lane_id].successors if s in self._lanes)
@@ -151,6 +156,7 @@ class LaneGraph:
             self._seg_lane = np.zeros(0, dtype=np.int64)
             self._seg_s0 = np.zeros(0)
             self._cells: dict[tuple[int, int], NDArrayI64] = {}
+            self._first_seg: dict[int, tuple[int, int]] = {}
             return
         centerlines = [np.asarray(self._lanes[lid].centerline, dtype=np.float64) for lid in ids]
         num_points = np.fromiter((len(cl) for cl in centerlines), dtype=np.int64, count=len(ids))
@@ -172,6 +178,9 @@ class LaneGraph:
         before = np.cumsum(seg_len) - seg_len
         first_seg = np.cumsum(num_segs) - num_segs
         self._seg_s0 = before - np.repeat(before[first_seg], num_segs)
+        lengths = np.add.reduceat(seg_len, first_seg)
+        self._length_cache.update(zip(ids, lengths.tolist(), strict=True))
+        self._first_seg = dict(zip(ids, zip(first_seg.tolist(), num_segs.tolist(), strict=True), strict=True))
         # Each segment goes into every cell its bounding box touches.
         lo = np.floor(np.minimum(self._seg_start, self._seg_end) / GRID_CELL_M).astype(np.int64)
         hi = np.floor(np.maximum(self._seg_start, self._seg_end) / GRID_CELL_M).astype(np.int64)
