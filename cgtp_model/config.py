@@ -87,6 +87,9 @@ class LossConfig:
         goal_bce_norm: ``"positives"`` divides the summed BCE over all candidates by the number of
             positives; ``"candidates"`` divides by the number of valid candidates (the paper's 1/K),
             which makes the term about K/5 times weaker than L_traj.
+        joint_grad_to_marginal: L_joint^g's gradient reaches A's marginal scores pi(A) (the paper's
+            loss, True) or only B's conditional scores (False). Its target pair is chosen among A's
+            *current* top 5, so early in training it rewards the least wrong of A's wrong goals.
     """
 
     goal_a: bool = True
@@ -99,6 +102,7 @@ class LossConfig:
     weight_traj: float = 1.0
     num_positives: int = 5
     goal_bce_norm: str = "positives"
+    joint_grad_to_marginal: bool = True
 
     def validate(self) -> None:
         if not (self.goal_a or self.goal_b or self.joint or self.traj):

@@ -123,7 +123,11 @@ class CGTPModel(nn.Module):
         lp_bq = cgp.log_prob(cgp.b_seg, enc_b, b.goal_xy, b.goal_valid, query)  # (B, k, K)
         k = min(cgp.top_k, lp_bq.shape[-1])
         top_b = lp_bq.topk(k, dim=-1)
-        joint = goals_a.log_prob[:, 0, :, None] + top_b.values  # (B, k, k)
+        log_a = goals_a.log_prob[:, 0, :, None]
+        if not self.loss_config.joint_grad_to_marginal:
+            # L_joint^g then trains B's conditional scores only; A's marginal learns from L_A^g alone.
+            log_a = log_a.detach()
+        joint = log_a + top_b.values  # (B, k, k)
         n = joint.shape[0]
         cand_a = torch.gather(a.goal_xy, 1, goals_a.index[:, 0, :, None].expand(-1, -1, 2))  # (B, k, 2)
         idx_b = top_b.indices.reshape(n, k * k)
