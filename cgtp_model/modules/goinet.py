@@ -144,6 +144,8 @@ class GoINet(nn.Module):
         # Fixed input scaling: coordinates / position_scale_m, time steps and polyline indices / 10.
         # Raw metres (tens to a hundred) would dominate the first Linear, and its LayerNorm would then
         # normalise the magnitude away, hiding speed and distance from every polyline feature.
+        self.agent_scale: torch.Tensor
+        self.lane_scale: torch.Tensor
         self.register_buffer("agent_scale", _input_scale(agent_features, position_scale_m), persistent=False)
         self.register_buffer("lane_scale", _input_scale(lane_features, position_scale_m), persistent=False)
         self.agent_graph = LocalGraph(agent_features, d_h, num_layers)
