@@ -128,14 +128,26 @@ class PredictionAccumulator:
             pos_a, pos_b = M.endpoint_lane_positions(end_a, end_b_in_a, a.goal_xy, a.goal_valid, a.goal_lane_segment_id,
                                                      goals_per_lane=self.goals_per_lane,
                                                      goal_spacing_m=self.goal_spacing_m)
-            self._add("lane_a", pos_a.lane_segment_id)
-            self._add("lane_b", pos_b.lane_segment_id)
+            # "Same lane" is the same lane path of A's candidates (a chain of segments): single lane
+            # segments are 10-30 m long, so two cars one behind the other rarely share one (on the
+            # synthetic cut-in test set the ground truth itself would score a CR of 3 % by segment, 90 % by path).
+            self._add("lane_a", pos_a.lane_path_index)
+            self._add("lane_b", pos_b.lane_path_index)
             self._add("along_a", pos_a.along_lane_m)
             self._add("along_b", pos_b.along_lane_m)
+            true_b_in_a = b_to_a.apply(b.true_endpoint[:, None])[:, 0]
+            gt_a, gt_b = M.endpoint_lane_positions(a.true_endpoint, true_b_in_a, a.goal_xy, a.goal_valid,
+                                                   a.goal_lane_segment_id, goals_per_lane=self.goals_per_lane,
+                                                   goal_spacing_m=self.goal_spacing_m)
+            self._add("lane_gt_a", gt_a.lane_path_index)
+            self._add("lane_gt_b", gt_b.lane_path_index)
+            self._add("along_gt_a", gt_a.along_lane_m)
+            self._add("along_gt_b", gt_b.along_lane_m)
         else:
             nan = np.full(len(batch), np.nan)
             minus = np.full(len(batch), -1, dtype=np.int64)
-            for name, v in (("lane_a", minus), ("lane_b", minus), ("along_a", nan), ("along_b", nan)):
+            for name, v in (("lane_a", minus), ("lane_b", minus), ("along_a", nan), ("along_b", nan),
+                            ("lane_gt_a", minus), ("lane_gt_b", minus), ("along_gt_a", nan), ("along_gt_b", nan)):
                 self._add(name, v)
 
     def arrays(self) -> dict[str, np.ndarray]:
@@ -181,8 +193,12 @@ def compute_metrics(arrays: dict[str, np.ndarray], miss_threshold_m: float = 2.0
         cr = M.cut_in_rate(overlap.overlap, arrays["lane_a"][lab], arrays["lane_b"][lab], arrays["along_a"][lab],
                            arrays["along_b"][lab])
         out["CR"] = _nan_to_none(cr.cut_in_rate)
+        truth = M.cut_in_rate(np.zeros(int(lab.sum()), dtype=bool), arrays["lane_gt_a"][lab], arrays["lane_gt_b"][lab],
+                              arrays["along_gt_a"][lab], arrays["along_gt_b"][lab])
+        out["CR_ground_truth"] = _nan_to_none(truth.cut_in_rate)
     else:
         out["CR"] = None
+        out["CR_ground_truth"] = None
     guesses = min(M.argoverse.ARGOVERSE_MAX_GUESSES, k)
     prob = np.clip(score, 0.0, None)
     use_prob = bool((prob.sum(axis=1) > 0).all())
