@@ -35,7 +35,7 @@ from cgtp_data.datasets.base import AdapterOptions, adapter_class
 from cgtp_data.errors import CgtpError
 from cgtp_data.features.sample import build_sample
 from cgtp_data.pipeline import PreprocessRequest, run_preprocess
-from cgtp_data.store.schema import StoreDims, sample_schema, samples_to_record_batch
+from cgtp_data.store.schema import sample_schema, samples_to_record_batch
 
 ROOT = Path(__file__).resolve().parent.parent
 SHARED = Path(os.environ.get("CGTP_SHARED_DATA", ROOT.parent / "shared" / "data"))
@@ -68,8 +68,7 @@ def warm(dataset: str, repeat: int) -> tuple[float, int]:
             sources.append(source)
         except CgtpError:
             continue  # e.g. the tf.Example record: not a scene
-    dims = StoreDims(f.t_obs, f.t_fut, f.num_others, f.num_lanes, f.goals_per_lane, f.goal_spacing_m)
-    schema = sample_schema(dims)
+    schema = sample_schema(f.store_dims())
     best = float("inf")
     for _ in range(5):
         t = time.perf_counter()

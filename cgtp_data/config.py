@@ -15,6 +15,7 @@ from pathlib import Path
 from typing import Any, Final
 
 from cgtp_data.errors import ConfigError
+from cgtp_data.store.schema import StoreDims
 
 PIPELINES_DIR: Final = Path(__file__).resolve().parent.parent / "pipelines"
 """Where the declarative configs live in a source checkout; also shipped as package data."""
@@ -62,6 +63,17 @@ class FeatureConfig:
     @property
     def num_goals(self) -> int:
         return self.num_lanes * self.goals_per_lane
+
+    def store_dims(self) -> StoreDims:
+        """The fixed shapes of a store written with these features."""
+        return StoreDims(
+            t_obs=self.t_obs,
+            t_fut=self.t_fut,
+            num_others=self.num_others,
+            num_lanes=self.num_lanes,
+            goals_per_lane=self.goals_per_lane,
+            goal_spacing_m=self.goal_spacing_m,
+        )
 
     def validate(self) -> None:
         checks = [

@@ -570,14 +570,7 @@ def run_chunk(task: ChunkTask) -> ChunkResult:
 
 
 def _dims(features: FeatureConfig) -> StoreDims:
-    return StoreDims(
-        t_obs=features.t_obs,
-        t_fut=features.t_fut,
-        num_others=features.num_others,
-        num_lanes=features.num_lanes,
-        goals_per_lane=features.goals_per_lane,
-        goal_spacing_m=features.goal_spacing_m,
-    )
+    return features.store_dims()
 
 
 # ============================================================================ the run
