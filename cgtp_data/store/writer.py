@@ -25,7 +25,7 @@ from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from types import TracebackType
-from typing import Final
+from typing import Final, Self
 
 import pyarrow as pa
 import pyarrow.parquet as pq
@@ -265,7 +265,28 @@ class _ParquetRoller:
         self._pending_rows = 0
 
 
-class ShardWriter:
+class _CommitOnExit:
+    """Context-manager protocol of the writers: ``close`` (commit) on success, ``abort`` on error."""
+
+    def close(self) -> None:
+        raise NotImplementedError
+
+    def abort(self) -> None:
+        raise NotImplementedError
+
+    def __enter__(self) -> Self:
+        return self
+
+    def __exit__(
+        self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
+    ) -> None:
+        if exc_type is None:
+            self.close()
+        else:
+            self.abort()
+
+
+class ShardWriter(_CommitOnExit):
     """Write samples into atomically committed, rolling Parquet shards.
 
     Args:
@@ -334,19 +355,9 @@ class ShardWriter:
     def abort(self) -> None:
         self._roller.abort()
 
-    def __enter__(self) -> ShardWriter:
-        return self
-
-    def __exit__(
-        self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
-    ) -> None:
-        if exc_type is None:
-            self.close()
-        else:
-            self.abort()
 
 
-class ErrorTableWriter:
+class ErrorTableWriter(_CommitOnExit):
     """Write :class:`ErrorRecord` rows into atomically committed Parquet files (``ERROR_SCHEMA``).
 
     Records are buffered; :meth:`flush` commits them as one file (the pipeline flushes together
@@ -403,13 +414,3 @@ class ErrorTableWriter:
         self._records = []
         self._roller.abort()
 
-    def __enter__(self) -> ErrorTableWriter:
-        return self
-
-    def __exit__(
-        self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
-    ) -> None:
-        if exc_type is None:
-            self.close()
-        else:
-            self.abort()
