@@ -56,6 +56,10 @@ class StoreError(CgtpError, RuntimeError):
     """A feature store is inconsistent, or a write would corrupt or mix it."""
 
 
+class StoreLockedError(StoreError):
+    """Another run holds the store's writer lock (its pid, host and start time are in the message)."""
+
+
 class ConfigMismatchError(StoreError):
     """A rerun with a different config tried to write into an existing store."""
 

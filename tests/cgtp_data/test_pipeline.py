@@ -141,7 +141,7 @@ def test_crash_between_shard_rename_and_journal(tmp_path: Path, monkeypatch: pyt
     """The window where a whole shard exists but its journal entry does not: rerun must not duplicate it."""
     raw, out = tmp_path / "raw", tmp_path / "store"
     write_sources(raw, 60)
-    real_write = pipeline._atomic_write_text
+    real_write = pipeline.journal._atomic_write_text
     state = {"journals": 0}
 
     def dying_write(path: Path, text: str, fsync: bool = True) -> None:
@@ -151,10 +151,10 @@ def test_crash_between_shard_rename_and_journal(tmp_path: Path, monkeypatch: pyt
                 raise Crash("killed after the second shard's rename")
         real_write(path, text, fsync)
 
-    monkeypatch.setattr(pipeline, "_atomic_write_text", dying_write)
+    monkeypatch.setattr(pipeline.journal, "_atomic_write_text", dying_write)
     with pytest.raises(Crash):
         run_preprocess(_request(raw, out))
-    monkeypatch.setattr(pipeline, "_atomic_write_text", real_write)
+    monkeypatch.setattr(pipeline.journal, "_atomic_write_text", real_write)
     on_disk = sorted(p.name for p in (out / "shards").glob("*.parquet"))
     assert len(on_disk) == 2 and read_manifest(out).num_samples == 16  # the 2nd shard is not listed
     assert [s.path for s in FeatureStore(out).shards] == ["shards/train-c00000-0000.parquet"]

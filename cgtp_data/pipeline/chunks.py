@@ -1,0 +1,372 @@
+"""The chunk task: a fixed slice of the sorted sources into its own shards, inside one worker.
+
+``process_source`` is the pure per-scene function (a source in, a ``Sample`` or an ``ErrorRecord``
+out); ``run_chunk`` drives it over a chunk, writes shards and error rows, and journals each commit.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import os
+import resource
+import time
+import traceback
+from collections import Counter
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Final
+
+from cgtp_data.config import FeatureConfig, PreprocessConfig
+from cgtp_data.datasets.base import AdapterOptions, DatasetAdapter, SceneSource
+from cgtp_data.errors import (
+    CgtpError,
+    ConfigMismatchError,
+    FeatureError,
+    MapFormatError,
+    MissingMapError,
+    SceneError,
+    SceneFailure,
+    SchemaMismatchError,
+    Stage,
+)
+from cgtp_data.pipeline import journal as _journal
+from cgtp_data.pipeline.journal import (
+    Journal,
+    error_shard_name,
+    journal_name,
+    live_name,
+    read_journal,
+    refresh_manifest,
+    shard_name,
+)
+from cgtp_data.scene import Scene
+from cgtp_data.store.manifest import ERRORS_DIR, SHARDS_DIR, ShardEntry
+from cgtp_data.store.schema import Sample, sample_schema, samples_to_record_batch
+from cgtp_data.store.writer import ErrorRecord, ErrorTableWriter, ShardWriter
+
+logger = logging.getLogger(__name__)
+
+Featurize = Callable[[Scene, FeatureConfig], Sample]
+"""The per-scene feature function: ``cgtp_data.features.sample.build_sample`` by default."""
+
+TARGET_CHUNKS: Final = 16
+"""A store is cut into at least this many chunks (when it has enough sources), for parallelism."""
+MIN_CHUNK_SOURCES: Final = 64
+"""Smallest chunk, so tiny stores do not become many tiny shards."""
+LIVE_INTERVAL_S: Final = 0.5
+"""How often a worker publishes its progress count for the parent's progress bar."""
+
+
+def _failure(source: SceneSource, stage: Stage, exc: BaseException, scene_id: str | None = None) -> ErrorRecord:
+    reason = str(exc) or type(exc).__name__
+    if source.relative not in reason:
+        reason = f"{source.key}: {reason}"
+    return ErrorRecord(
+        source_file=source.relative,
+        source_key=source.key,
+        stage=stage.value,
+        error_type=type(exc).__name__,
+        reason=reason,
+        scene_id=scene_id,
+    )
+
+
+def _load_stage(exc: CgtpError) -> Stage:
+    if isinstance(exc, SceneFailure):
+        return exc.stage
+    if isinstance(exc, MissingMapError | MapFormatError):
+        return Stage.MAP
+    if isinstance(exc, SceneError):
+        return Stage.SCENE
+    if isinstance(exc, FeatureError):
+        return Stage.FEATURES
+    return Stage.READ
+
+
+def process_source(
+    adapter: DatasetAdapter, source: SceneSource, features: FeatureConfig, featurize: Featurize
+) -> Sample | ErrorRecord:
+    """One scene source to one sample, or to the error record saying why not. Never raises for bad data.
+
+    Known failures (the ``cgtp_data.errors`` classes) are recorded with their stage. Any other
+    exception is a bug in an adapter or the features: it is recorded too (stage of the step that
+    raised, the class name as error type) and logged with its traceback, so one bad scene never
+    ends a long run. ``MemoryError`` and non-``Exception`` errors propagate.
+    """
+    try:
+        scene = adapter.load_scene(source)
+    except CgtpError as exc:
+        return _failure(source, _load_stage(exc), exc)
+    except MemoryError:
+        raise
+    except Exception as exc:  # noqa: BLE001 - recorded in the error table, with the traceback logged
+        logger.warning("unexpected error reading %s:\n%s", source.key, traceback.format_exc())
+        return _failure(source, Stage.READ, exc)
+    try:
+        return featurize(scene, features)
+    except CgtpError as exc:
+        stage = exc.stage if isinstance(exc, SceneFailure) else (
+            Stage.SCENE if isinstance(exc, SceneError) else Stage.FEATURES
+        )
+        if isinstance(exc, MissingMapError | MapFormatError):
+            stage = Stage.MAP
+        return _failure(source, stage, exc, scene.scene_id)
+    except MemoryError:
+        raise
+    except Exception as exc:  # noqa: BLE001 - recorded in the error table, with the traceback logged
+        logger.warning("unexpected error featurizing %s:\n%s", source.key, traceback.format_exc())
+        return _failure(source, Stage.FEATURES, exc, scene.scene_id)
+
+
+def failure_category(stage: str, error_type: str) -> str:
+    """The key errors are counted under in summaries: ``"<stage>: <ErrorType>"``."""
+    return f"{stage}: {error_type}"
+
+
+
+def chunk_size_for(num_sources: int, rows_per_shard: int) -> int:
+    """Sources per chunk: a function of the source count and the config only (never of -j)."""
+    return max(MIN_CHUNK_SOURCES, min(math.ceil(num_sources / TARGET_CHUNKS), rows_per_shard))
+
+
+def plan_chunks(sources: Sequence[SceneSource], rows_per_shard: int) -> list[tuple[SceneSource, ...]]:
+    """Contiguous chunks of the (already sorted) sources."""
+    size = chunk_size_for(len(sources), rows_per_shard)
+    return [tuple(sources[i : i + size]) for i in range(0, len(sources), size)]
+
+
+
+def _sources_digest(sources: Sequence[SceneSource]) -> str:
+    import hashlib
+
+    h = hashlib.sha256()
+    for s in sources:
+        h.update(s.key.encode())
+        h.update(b"\n")
+    return h.hexdigest()[:16]
+
+
+@dataclass(frozen=True)
+class ChunkTask:
+    """One unit of work: a chunk of sources into its own shards. Picklable; runs anywhere the store is.
+
+    Attributes:
+        store: store directory. chunk: chunk index. sources: the chunk's sources, sorted.
+        config: the whole preprocessing config. config_hash: its hash with the code version.
+        adapter_cls / adapter_options: how a worker builds (once) its dataset adapter.
+        featurize: the per-scene feature function (None: ``build_sample``).
+    """
+
+    store: Path
+    chunk: int
+    sources: tuple[SceneSource, ...]
+    config: PreprocessConfig
+    config_hash: str
+    adapter_cls: type[DatasetAdapter]
+    adapter_options: AdapterOptions
+    featurize: Featurize | None = None
+
+
+@dataclass(frozen=True)
+class ChunkResult:
+    """What one chunk task did in this run.
+
+    Attributes:
+        chunk: index. skipped: sources already done by an earlier run. processed: sources handled now.
+        samples / errors: rows written now. failures: this run's errors by category.
+        elapsed_s: wall time of the task. pid: worker process. peak_rss_bytes: that worker's peak RSS so far.
+    """
+
+    chunk: int
+    skipped: int
+    processed: int
+    samples: int
+    errors: int
+    failures: dict[str, int]
+    elapsed_s: float
+    pid: int
+    peak_rss_bytes: int
+
+
+_WORKER_ADAPTER: dict[tuple[str, AdapterOptions], DatasetAdapter] = {}
+
+
+def worker_adapter(cls: type[DatasetAdapter], options: AdapterOptions) -> DatasetAdapter:
+    """The adapter of this worker process, built once (its maps parsed once) and reused by every chunk."""
+    key = (f"{cls.__module__}.{cls.__qualname__}", options)
+    adapter = _WORKER_ADAPTER.get(key)
+    if adapter is None:
+        _WORKER_ADAPTER.clear()  # one adapter per worker: drop another run's maps
+        adapter = cls(options)
+        _WORKER_ADAPTER[key] = adapter
+    return adapter
+
+
+def _default_featurize() -> Featurize:
+    from cgtp_data.features.sample import build_sample
+
+    return build_sample
+
+
+def _peak_rss_bytes() -> int:
+    return int(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss) * 1024  # Linux reports KiB
+
+
+def _remove_orphans(store: Path, journal: Journal, split: str) -> None:
+    """Delete this chunk's files the journal does not name (renamed just before a kill, or ``.tmp``)."""
+    known = {s.path for s in journal.shards} | {s.path for s in journal.error_shards}
+    patterns = [
+        (store / SHARDS_DIR, f"{split}-c{journal.chunk:05d}-*"),
+        (store / ERRORS_DIR, f"errors-c{journal.chunk:05d}-*"),
+    ]
+    for folder, pattern in patterns:
+        for path in sorted(folder.glob(pattern)):
+            rel = f"{folder.name}/{path.name}"
+            if rel not in known:
+                logger.info("removing %s: not in the resume journal of chunk %d", rel, journal.chunk)
+                path.unlink(missing_ok=True)
+
+
+class _ChunkRun:
+    """State of one chunk while it runs inside a worker."""
+
+    def __init__(self, task: ChunkTask) -> None:
+        self.task = task
+        self.store = Path(task.store)
+        cfg = task.config
+        self.split = cfg.split
+        digest = _sources_digest(task.sources)
+        journal = read_journal(self.store, task.chunk)
+        if journal is None:
+            journal = Journal(task.chunk, task.config_hash, digest, len(task.sources))
+        elif journal.config_hash != task.config_hash or journal.sources_digest != digest:
+            raise ConfigMismatchError(
+                f"{self.store / journal_name(task.chunk)}: written by another config or source list"
+                f" (config {journal.config_hash}, this run {task.config_hash}); rerun with --overwrite"
+            )
+        self.journal = journal
+        self.uncommitted_keys: list[str] = []
+        self.run_failures: Counter[str] = Counter()
+        self.run_samples = 0
+        self.run_errors = 0
+        self._last_live = 0.0
+
+    def commit(self, entry: ShardEntry | None, errors: ErrorTableWriter, complete: bool) -> None:
+        """Record a committed shard (and flush pending errors with it) in the journal, then the manifest."""
+        error_entry = errors.flush()
+        if entry is not None:
+            self.journal.shards.append(entry)
+        if error_entry is not None:
+            self.journal.error_shards.append(error_entry)
+        self.journal.done_keys.extend(self.uncommitted_keys)
+        self.uncommitted_keys = []
+        self.journal.complete = complete
+        _journal._atomic_write_text(self.store / journal_name(self.task.chunk), self.journal.to_json())
+        refresh_manifest(self.store)
+
+    def record_error(self, errors: ErrorTableWriter, record: ErrorRecord) -> None:
+        errors.write(record)
+        category = failure_category(record.stage, record.error_type)
+        self.run_errors += 1
+        self.run_failures[category] += 1
+        self.journal.failures[category] = self.journal.failures.get(category, 0) + 1
+
+    def publish_live(self, count: int, force: bool = False) -> None:
+        now = time.monotonic()
+        if force or now - self._last_live >= LIVE_INTERVAL_S:
+            _journal._atomic_write_text(self.store / live_name(self.task.chunk), str(count), fsync=False)
+            self._last_live = now
+
+
+def _write_samples(writer: ShardWriter, errors: ErrorTableWriter, run: _ChunkRun, samples: list[Sample],
+                   sources: dict[str, SceneSource]) -> None:
+    """Write buffered samples; a sample that does not fit the schema becomes a ``write``-stage error."""
+    if not samples:
+        return
+    try:
+        batch = samples_to_record_batch(samples, writer.schema)
+    except SchemaMismatchError:
+        good = []
+        for sample in samples:
+            try:
+                samples_to_record_batch([sample], writer.schema)
+            except SchemaMismatchError as exc:
+                run.record_error(errors, _failure(sources[sample.sample_id], Stage.WRITE, exc, sample.scene_id))
+                run.run_samples -= 1
+            else:
+                good.append(sample)
+        if not good:
+            return
+        batch = samples_to_record_batch(good, writer.schema)
+    writer.write_batch(batch)
+
+
+def run_chunk(task: ChunkTask) -> ChunkResult:
+    """Process one chunk: skip journalled sources, write the rest into the chunk's shards, journal each commit.
+
+    Memory: at most one row group of samples is buffered. Runs in a worker process (or serially).
+    """
+    start = time.perf_counter()
+    run = _ChunkRun(task)
+    journal = run.journal
+    store_cfg = task.config.store
+    skipped = len(journal.done_keys)
+    if journal.complete:
+        run.publish_live(journal.num_sources, force=True)
+        return ChunkResult(task.chunk, skipped, 0, 0, 0, {}, time.perf_counter() - start, os.getpid(),
+                           _peak_rss_bytes())
+    _remove_orphans(run.store, journal, run.split)
+    done = set(journal.done_keys)
+    todo = [s for s in task.sources if s.key not in done]
+    adapter = worker_adapter(task.adapter_cls, task.adapter_options)
+    featurize = task.featurize or _default_featurize()
+    schema = sample_schema(task.config.features.store_dims(), task.config_hash)
+    errors = ErrorTableWriter(run.store, lambda seq: error_shard_name(task.chunk, seq),
+                              first_seq=len(journal.error_shards), store=store_cfg)
+    # The journal commit happens inside the writer's roll, i.e. right after each shard's rename.
+    writer = ShardWriter(
+        run.store,
+        lambda seq: shard_name(run.split, task.chunk, seq),
+        schema,
+        store_cfg,
+        first_seq=len(journal.shards),
+        on_shard_closed=lambda entry: run.commit(entry, errors, complete=False),
+    )
+    buffer: list[Sample] = []
+    by_id: dict[str, SceneSource] = {}
+    processed = 0
+    with writer:
+        for source in todo:
+            result = process_source(adapter, source, task.config.features, featurize)
+            processed += 1
+            run.uncommitted_keys.append(source.key)
+            if isinstance(result, ErrorRecord):
+                run.record_error(errors, result)
+            else:
+                buffer.append(result)
+                by_id[result.sample_id] = source
+                run.run_samples += 1
+            # Flush at a row group, or exactly at the shard bound, so a batch never straddles two
+            # shards: a commit then covers exactly the keys processed so far.
+            room = store_cfg.rows_per_shard - writer.pending_rows
+            if len(buffer) >= min(store_cfg.rows_per_row_group, room):
+                _write_samples(writer, errors, run, buffer, by_id)
+                buffer, by_id = [], {}
+            run.publish_live(skipped + processed)
+        _write_samples(writer, errors, run, buffer, by_id)
+    # The writer's exit committed the last, shorter shard (journalled without ``complete``).
+    run.commit(None, errors, complete=True)
+    run.publish_live(skipped + processed, force=True)
+    return ChunkResult(
+        chunk=task.chunk,
+        skipped=skipped,
+        processed=processed,
+        samples=run.run_samples,
+        errors=run.run_errors,
+        failures=dict(run.run_failures),
+        elapsed_s=time.perf_counter() - start,
+        pid=os.getpid(),
+        peak_rss_bytes=_peak_rss_bytes(),
+    )
