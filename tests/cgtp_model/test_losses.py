@@ -75,21 +75,22 @@ def test_goal_loss_is_small_when_the_mass_is_on_the_positive(batch: PairBatch) -
 
 @pytest.mark.slow
 def test_one_batch_overfit_drops_the_loss_tenfold(tiny_store: Path) -> None:
-    # One positive per agent, so that every term can approach zero (with 5 positives the BCE on a softmax
-    # has a floor of -log(1/5) per agent). Two samples: the tiny store's lanes are identical in every
-    # sample, so A's goal head sees the sample only through the lanes' global (attention) feature; it
-    # plateaus near a tenth of the start for ~250 steps, then drops to ~1e-3 (deterministic on CPU).
-    batch = next(iter(StoreDataset(tiny_store, batch_size=2, shuffle=False)))
+    # One sample and one positive per agent, so that every term can approach zero (with 5 positives the
+    # BCE on a softmax has a floor of -log(1/5) per agent). With two samples the tiny store's identical
+    # lanes leave A's goal head only the attention feature to tell them apart: the loss then sits on a
+    # plateau whose exit step is an accident of float rounding (thread count, CPU), so it is not used.
+    # One sample falls from ~40 to ~0.01 by step 100 at any thread count; 200 steps leave a wide margin.
+    batch = next(iter(StoreDataset(tiny_store, batch_size=1, shuffle=False)))
     torch.manual_seed(0)
     config = LossConfig(num_positives=1)
     model = CGTPModel(TINY_DIMS, ModelConfig(), config)
     opt = torch.optim.Adam(model.parameters(), lr=1e-3)
     losses = []
-    for _ in range(400):
+    for _ in range(200):
         terms = compute_losses(model(batch), batch, config)
         opt.zero_grad()
         terms.total.backward()
         opt.step()
         losses.append(float(terms.total.detach()))
-    tail = sum(losses[-5:]) / 5
+    tail = sum(losses[-10:]) / 10
     assert tail < losses[0] / 10, (losses[0], tail)
