@@ -36,8 +36,14 @@ class FeatureConfig:
         max_heading_diff_rad: a start lane must point within this angle of the agent's heading.
         min_history_points: observed points A and B need (and valid at the current step).
         min_neighbor_points: observed points a surrounding agent needs.
-        heading_min_displacement_m: below this, the last displacement is too short for a heading.
-        max_dfs_expansions: bound on DFS node expansions per agent (never unbounded).
+        heading_min_displacement_m: the points of a heading fit must span at least this, metres (the
+            noise scale of one displacement; ``features/heading.py``).
+        heading_window_steps: the heading fit uses the valid points of the last this many steps
+            (plus the current one): 10 = 1 s at 10 Hz.
+        neighbor_window_steps: a surrounding agent must be observed within the last this many steps
+            (plus the current one): 10 = 1 s at 10 Hz. Its distance is taken at the current step.
+        neighbors_vehicles_first: rank vehicles before other object types (then by distance).
+        max_dfs_expansions: bound on DFS node expansions per start lane (never unbounded).
         use_map: False for ``--no-map``: every agent gets the virtual straight lane.
     """
 
@@ -52,6 +58,9 @@ class FeatureConfig:
     min_history_points: int = 2
     min_neighbor_points: int = 2
     heading_min_displacement_m: float = 0.5
+    heading_window_steps: int = 10
+    neighbor_window_steps: int = 10
+    neighbors_vehicles_first: bool = True
     max_dfs_expansions: int = 4000
     use_map: bool = True
 
@@ -87,6 +96,8 @@ class FeatureConfig:
             (all(r > 0 for r in self.lane_search_radii_m), "lane_search_radii_m must be > 0"),
             (self.min_history_points >= 2, "min_history_points must be >= 2"),
             (self.max_dfs_expansions >= 1, "max_dfs_expansions must be >= 1"),
+            (self.heading_window_steps >= 1, "heading_window_steps must be >= 1"),
+            (self.neighbor_window_steps >= 0, "neighbor_window_steps must be >= 0"),
         ]
         for ok, message in checks:
             if not ok:

@@ -7,11 +7,14 @@
    too. Start lanes are ranked by ``distance + HEADING_WEIGHT_M_PER_RAD * |heading difference|``,
    then lane id.
 2. From each start lane, an iterative DFS over successors (ascending lane id), a lane never twice in
-   one path, at most ``max_dfs_expansions`` expansions per agent. A path ends when it reaches
-   ``lane_reach_m`` ahead of the agent's projection, or at a dead end.
+   one path, at most ``max_dfs_expansions`` expansions per start lane: each start lane has its own
+   budget, so a bushy first start lane cannot starve the adjacent lane that a cut-in or merge
+   future runs along. A path ends when it reaches ``lane_reach_m`` ahead of the agent's projection,
+   or at a dead end.
 3. Paths are taken round-robin over the ranked start lanes (the first path of every start lane,
    then the second of every start lane, ...), so the P chosen paths cover branches *and*
-   neighbours. Duplicates (paths whose sampled candidates coincide) are dropped by the caller.
+   neighbours. All paths are returned; the caller keeps the first P distinct ones
+   (``features.sample.distinct_lane_goals``), so duplicates never leave fewer than P when more exist.
 """
 
 from __future__ import annotations
@@ -112,13 +115,13 @@ def find_start_lanes(
     return aligned
 
 
-def _dfs_paths(graph: LaneGraph, start: LaneCandidate, reach_m: float, budget: list[int]) -> list[tuple[int, ...]]:
-    """All DFS paths from ``start`` reaching ``reach_m`` or a dead end; ``budget`` is shared, in/out."""
+def _dfs_paths(graph: LaneGraph, start: LaneCandidate, reach_m: float, budget: int) -> list[tuple[int, ...]]:
+    """DFS paths from ``start`` reaching ``reach_m`` or a dead end, within ``budget`` expansions."""
     first_len = graph.lane_length_m(start.lane_id) - start.arc_length_m
     paths: list[tuple[int, ...]] = []
     stack: list[tuple[tuple[int, ...], float]] = [((start.lane_id,), first_len)]
-    while stack and budget[0] > 0:
-        budget[0] -= 1
+    while stack and budget > 0:
+        budget -= 1
         path, covered = stack.pop()
         if covered >= reach_m:
             paths.append(path)
@@ -133,24 +136,19 @@ def _dfs_paths(graph: LaneGraph, start: LaneCandidate, reach_m: float, budget: l
 
 
 def future_lane_paths(
-    graph: LaneGraph, position_xy: NDArrayF64, heading_rad: float, cfg: FeatureConfig, max_paths: int
+    graph: LaneGraph, position_xy: NDArrayF64, heading_rad: float, cfg: FeatureConfig
 ) -> list[LanePath]:
-    """Candidate future-lane paths in selection order (round-robin over ranked start lanes).
+    """Every candidate future-lane path in selection order (round-robin over ranked start lanes).
 
-    Returns up to ``max_paths`` paths... plus a few spare ones, so the caller can drop duplicates
-    and still fill P; empty when no start lane exists (the caller falls back to a virtual lane).
+    Empty when no start lane exists (the caller falls back to a virtual lane).
     """
     starts = find_start_lanes(graph, position_xy, heading_rad, cfg)
-    if not starts:
-        return []
-    budget = [cfg.max_dfs_expansions]
-    per_start = [_dfs_paths(graph, s, cfg.lane_reach_m, budget) for s in starts]
+    per_start = [_dfs_paths(graph, s, cfg.lane_reach_m, cfg.max_dfs_expansions) for s in starts]
     out: list[LanePath] = []
-    limit = 3 * max_paths
     depth = 0
-    while len(out) < limit and any(depth < len(p) for p in per_start):
+    while any(depth < len(p) for p in per_start):
         for rank, (start, paths) in enumerate(zip(starts, per_start, strict=True)):
             if depth < len(paths):
                 out.append(LanePath(paths[depth], start.arc_length_m, rank))
         depth += 1
-    return out[:limit]
+    return out

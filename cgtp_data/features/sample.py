@@ -11,10 +11,11 @@ import numpy as np
 from cgtp_data.config import FeatureConfig
 from cgtp_data.errors import FeatureError, SceneError
 from cgtp_data.features.frames import rotate_vectors, to_agent, world_to_agent_transform
-from cgtp_data.features.future_lanes import future_lane_paths
+from cgtp_data.features.future_lanes import LanePath, future_lane_paths
 from cgtp_data.features.goals import LaneGoals, sample_paths_goals
 from cgtp_data.features.heading import estimate_heading
 from cgtp_data.features.neighbors import SceneArrays, select_surrounding
+from cgtp_data.maps.lane_graph import LaneGraph
 from cgtp_data.scene import Scene, Track
 from cgtp_data.store.schema import F_A, AgentFeatures, Sample
 from cgtp_data.types import NDArrayBool, NDArrayF32, NDArrayF64, NDArrayI64, NDArrayU8
@@ -74,6 +75,49 @@ def _agent_vectors(
     return vec, vvalid, ids
 
 
+def _duplicate_of(goals: LaneGoals, kept: list[LaneGoals]) -> int | None:
+    """Index in ``kept`` of the path that ``goals`` duplicates, or None.
+
+    Two paths are the same future lane when their candidates coincide (within ``_DUPLICATE_PATH_M``)
+    over the shorter one's valid candidates: a 10 m stub duplicates the 160 m lane it starts.
+    """
+    n_new = int(goals.valid.sum())
+    for pos, other in enumerate(kept):
+        n = min(n_new, int(other.valid.sum()))
+        d = goals.xy[:n] - other.xy[:n]
+        if n and float((d * d).sum(axis=1).max()) < _DUPLICATE_PATH_M**2:
+            return pos
+    return None
+
+
+def distinct_lane_goals(graph: LaneGraph, paths: list[LanePath], cfg: FeatureConfig) -> list[LaneGoals]:
+    """Up to P distinct paths' goals (world frame), from ``paths`` in selection order.
+
+    Paths are sampled in batches of 2P and kept unless they duplicate a kept one; of two duplicates,
+    the one with more valid candidates stays, in the earlier one's place (so a short stub never hides
+    the lane that really continues). Collecting goes on until P distinct paths are kept or the paths
+    run out, so P distinct paths come out whenever that many exist.
+    """
+    p = cfg.num_lanes
+    kept: list[LaneGoals] = []
+    start = 0
+    while start < len(paths) and len(kept) < p:
+        batch = paths[start : start + 2 * p]
+        sampled = sample_paths_goals(
+            graph, [(lp.lane_ids, lp.start_arc_m) for lp in batch], cfg.goals_per_lane, cfg.goal_spacing_m
+        )
+        for k in range(len(batch)):
+            goals = sampled.path(k)
+            dup = _duplicate_of(goals, kept)
+            if dup is None:
+                if len(kept) < p:
+                    kept.append(goals)
+            elif int(goals.valid.sum()) > int(kept[dup].valid.sum()):
+                kept[dup] = goals
+        start += len(batch)
+    return kept
+
+
 def _lane_goals(
     scene: Scene, track: Track, heading: float, cfg: FeatureConfig
 ) -> tuple[list[LaneGoals], bool]:
@@ -82,27 +126,10 @@ def _lane_goals(
     if graph is None or not cfg.use_map:
         return [], True
     cur = track.xy[cfg.t_obs - 1]
-    paths = future_lane_paths(graph, cur, heading, cfg, cfg.num_lanes)
+    paths = future_lane_paths(graph, cur, heading, cfg)
     if not paths:
         return [], True
-    sampled = sample_paths_goals(
-        graph, [(p.lane_ids, p.start_arc_m) for p in paths], cfg.goals_per_lane, cfg.goal_spacing_m
-    )
-    chosen: list[int] = []
-    for k in range(len(paths)):
-        n_valid = int(sampled.num_valid[k])
-        duplicate = False
-        for j in chosen:
-            n = min(n_valid, int(sampled.num_valid[j]))
-            d = sampled.xy[k, :n] - sampled.xy[j, :n]
-            if n and float((d * d).sum(axis=1).max()) < _DUPLICATE_PATH_M**2:
-                duplicate = True
-                break
-        if not duplicate:
-            chosen.append(k)
-            if len(chosen) == cfg.num_lanes:
-                break
-    return [sampled.path(k) for k in chosen], False
+    return distinct_lane_goals(graph, paths, cfg), False
 
 
 def _goal_arrays(
@@ -168,7 +195,8 @@ def build_agent_features(
             vel_world = np.zeros(2)
     velocity = rotate_vectors(vel_world, transform).astype(np.float32)
 
-    order = [ego] + select_surrounding(arrays, ego, partner, cfg.num_others, cfg.min_neighbor_points)
+    order = [ego] + select_surrounding(arrays, ego, partner, cfg.num_others, cfg.min_neighbor_points,
+                                       cfg.neighbor_window_steps, cfg.neighbors_vehicles_first)
     vectors, vectors_valid, track_ids = _agent_vectors(arrays, order, transform, cfg)
 
     lanes, fallback = _lane_goals(scene, track, heading, cfg)

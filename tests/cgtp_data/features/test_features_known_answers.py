@@ -65,7 +65,7 @@ def test_fork_dfs_finds_both_branches() -> None:
     a = constant_velocity_track("A", (0.0, 0.0), (5.0, 0.0))  # at x = 9.5 on lane 1 at the current step
     b = constant_velocity_track("B", (-20.0, 0.0), (5.0, 0.0))
     scene = make_scene([a, b], graph)
-    paths = future_lane_paths(graph, a.xy[19], 0.0, CFG, 6)
+    paths = future_lane_paths(graph, a.xy[19], 0.0, CFG)
     assert {p.lane_ids for p in paths} == {(1, 2, 3), (1, 4, 5)}
     sample = build_sample(scene, CFG)
     assert sample.agent_a.lane_valid.tolist() == [True, True, False, False, False, False]
