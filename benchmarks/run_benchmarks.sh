@@ -1,0 +1,29 @@
+#!/usr/bin/env bash
+# Every speed figure of benchmarks/README.md's "Targets at a glance", in one run, from the repository alone.
+#
+#   bash benchmarks/run_benchmarks.sh [WORKDIR]        (default WORKDIR: /tmp/cgtp-bench)
+#
+# Run it on an otherwise idle machine, from the repository root, inside the project's venv. Each script prints
+# its own table; this driver only sequences them and keeps their output in WORKDIR/*.log. The loader and
+# training figures read STORE, the 3,000-sample synthetic cut-in store made here from `cgtp-synth`.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+work="${1:-/tmp/cgtp-bench}"
+mkdir -p "$work"
+run() { local name=$1; shift; echo "== $name: $*"; "$@" 2>&1 | tee "$work/$name.log"; }
+
+run synth_small      python benchmarks/bench_synth.py --scenes 2000
+run synth_small_j2   python benchmarks/bench_synth.py --scenes 2000 -j 2
+run synth_city       python benchmarks/bench_synth.py --scenes 1000 --map-size city
+run preprocess       python benchmarks/bench_preprocess.py --sizes 1000 3000 --jobs 1 2 --workdir "$work/bp"
+run real_preprocess  python benchmarks/bench_real_preprocess.py --repeat 20 --copies 250
+
+store="$work/store_cutin"
+if [ ! -f "$store/manifest.json" ]; then
+  cgtp-synth --out "$work/cutin_train" --scenes 3000 --seed 1 --kind cut-in -j 2
+  cgtp-preprocess --dataset synthetic --raw-dir "$work/cutin_train" --split train --out "$store" -j 2 --no-progress
+fi
+run loader           python benchmarks/bench_loader.py --shards "$store" --workers 0 1 2
+run train            python benchmarks/bench_train.py --shards "$store" --batch-size 64 --steps 3
+run train_amp        python benchmarks/bench_train.py --shards "$store" --batch-size 64 --steps 3 --amp
+run heading          python benchmarks/heading_accuracy.py
