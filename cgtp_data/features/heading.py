@@ -24,6 +24,7 @@ to 0.7 / 7.4 / 14.6, and against the centred +-0.5 s chord from 1.0 / 7.7 / 23 t
 
 from __future__ import annotations
 
+import functools
 import math
 from enum import Enum, unique
 from typing import Final
@@ -66,12 +67,24 @@ def _line_direction(steps: NDArrayI64, xy: NDArrayF64) -> tuple[float, float]:
     return math.atan2(vy, vx), math.hypot(vx, vy)
 
 
+@functools.lru_cache(maxsize=256)
+def _quadratic_slope_weights(offsets: tuple[int, ...]) -> NDArrayF64:
+    """(n,) weights w with ``w @ values`` = the slope at offset 0 of a least-squares quadratic.
+
+    ``offsets`` are the fitted steps relative to the current one (<= 0). The fit is linear in the
+    data, so its velocity at the current step is a fixed weighting of the points; most tracks share
+    the same few offset patterns, so the weights are computed once per pattern.
+    """
+    t = np.asarray(offsets, dtype=np.float64)
+    design = np.stack([np.ones_like(t), t, t * t], axis=1)
+    weights: NDArrayF64 = np.linalg.pinv(design)[1]
+    return weights
+
+
 def _quadratic_velocity(steps: NDArrayI64, xy: NDArrayF64, t_cur: int) -> tuple[float, float]:
     """(heading rad, speed in m/step) at ``t_cur`` of least-squares quadratics x(t), y(t)."""
-    t = (steps - t_cur).astype(np.float64)
-    design = np.stack([np.ones_like(t), t, t * t], axis=1)
-    coef, *_ = np.linalg.lstsq(design, xy, rcond=None)
-    vx, vy = float(coef[1, 0]), float(coef[1, 1])  # d/dt at t = 0, the current step
+    w = _quadratic_slope_weights(tuple((steps - t_cur).tolist()))
+    vx, vy = (float(v) for v in w @ xy)
     return math.atan2(vy, vx), math.hypot(vx, vy)
 
 

@@ -75,15 +75,14 @@ def _agent_vectors(
     return vec, vvalid, ids
 
 
-def _duplicate_of(goals: LaneGoals, kept: list[LaneGoals]) -> int | None:
-    """Index in ``kept`` of the path that ``goals`` duplicates, or None.
+def _duplicate_of(goals: LaneGoals, n_valid: int, kept: list[LaneGoals], kept_valid: list[int]) -> int | None:
+    """Index in ``kept`` of the path that ``goals`` (with ``n_valid`` valid points) duplicates, or None.
 
     Two paths are the same future lane when their candidates coincide (within ``_DUPLICATE_PATH_M``)
     over the shorter one's valid candidates: a 10 m stub duplicates the 160 m lane it starts.
     """
-    n_new = int(goals.valid.sum())
     for pos, other in enumerate(kept):
-        n = min(n_new, int(other.valid.sum()))
+        n = min(n_valid, kept_valid[pos])
         d = goals.xy[:n] - other.xy[:n]
         if n and float((d * d).sum(axis=1).max()) < _DUPLICATE_PATH_M**2:
             return pos
@@ -100,20 +99,22 @@ def distinct_lane_goals(graph: LaneGraph, paths: list[LanePath], cfg: FeatureCon
     """
     p = cfg.num_lanes
     kept: list[LaneGoals] = []
+    kept_valid: list[int] = []
     start = 0
     while start < len(paths) and len(kept) < p:
         batch = paths[start : start + 2 * p]
         sampled = sample_paths_goals(
             graph, [(lp.lane_ids, lp.start_arc_m) for lp in batch], cfg.goals_per_lane, cfg.goal_spacing_m
         )
-        for k in range(len(batch)):
+        for k, n_valid in enumerate(sampled.num_valid.tolist()):
             goals = sampled.path(k)
-            dup = _duplicate_of(goals, kept)
+            dup = _duplicate_of(goals, n_valid, kept, kept_valid)
             if dup is None:
                 if len(kept) < p:
                     kept.append(goals)
-            elif int(goals.valid.sum()) > int(kept[dup].valid.sum()):
-                kept[dup] = goals
+                    kept_valid.append(n_valid)
+            elif n_valid > kept_valid[dup]:
+                kept[dup], kept_valid[dup] = goals, n_valid
         start += len(batch)
     return kept
 
