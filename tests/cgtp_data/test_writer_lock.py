@@ -91,6 +91,9 @@ def test_second_writer_is_refused_and_names_the_holder(tmp_path: Path) -> None:
         assert f"pid {holder.pid}" in second.stderr and str(held["host"]) in second.stderr
         assert str(held["started_utc"]) in second.stderr
         assert "Traceback" not in second.stderr
+        reader = subprocess.run([sys.executable, "-m", "cgtp_data.cli.shards", "info", str(out)], env=_env(),
+                                text=True, capture_output=True, timeout=120)
+        assert reader.returncode == 0, reader.stderr  # readers never need the writer lock
     finally:
         gate.touch()
         stdout, stderr = holder.communicate(timeout=120)
