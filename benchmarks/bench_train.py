@@ -23,7 +23,7 @@ from cgtp_data.store.schema import StoreDims  # noqa: E402
 from cgtp_model.config import RunConfig  # noqa: E402
 from cgtp_model.data import StoreDataset  # noqa: E402
 from cgtp_model.losses import compute_losses  # noqa: E402
-from cgtp_model.model import build_model  # noqa: E402
+from cgtp_model.registry import build_model  # noqa: E402
 
 PAPER_DIMS = StoreDims(t_obs=20, t_fut=30, num_others=14, num_lanes=6, goals_per_lane=200, goal_spacing_m=0.5)
 

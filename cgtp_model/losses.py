@@ -14,22 +14,22 @@
 - L_traj: MSE of the teacher-forced rollouts against the true futures of both agents, over valid steps.
 
 MSE is the mean over coordinates (x, y) of the squared error, in metres squared.
+
+The winner-takes-all terms of the regression baselines (:func:`regression_losses`, for a
+:class:`~cgtp_model.outputs.ModeRegressionOutput`) live here too, so that this module depends on the
+outputs and data types only and ``cgtp_model.baselines`` builds on it (no import cycle).
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
 
 import torch
 
 from cgtp_model.config import LossConfig
 from cgtp_model.data import AgentBatch, PairBatch
-from cgtp_model.outputs import TrainOutput
-
-if TYPE_CHECKING:
-    from cgtp_model.baselines.regression import ModeRegressionOutput
+from cgtp_model.outputs import ModeRegressionOutput, TrainOutput
 
 LOG_ONE_MINUS_EPS = math.log1p(-1e-6)
 
@@ -104,12 +104,9 @@ def trajectory_loss(traj: torch.Tensor, agent: AgentBatch, sample_mask: torch.Te
 def compute_losses(out: TrainOutput | ModeRegressionOutput, batch: PairBatch, config: LossConfig) -> LossTerms:
     """All terms for one batch; switched-off terms are zero and take no part in the total.
 
-    The regression baselines' outputs go to their own winner-takes-all terms
-    (:func:`cgtp_model.baselines.regression.regression_losses`).
+    The regression baselines' outputs go to their own winner-takes-all terms (:func:`regression_losses`).
     """
-    if not isinstance(out, TrainOutput):
-        from cgtp_model.baselines.regression import regression_losses
-
+    if isinstance(out, ModeRegressionOutput):
         return regression_losses(out, batch, config)
     mask = batch.labelled
     zero = out.a_log_prob.new_zeros(())
@@ -126,3 +123,44 @@ def compute_losses(out: TrainOutput | ModeRegressionOutput, batch: PairBatch, co
     total = (config.weight_goal_a * goal_a + config.weight_goal_b * goal_b + config.weight_joint * joint
              + config.weight_traj * traj)
     return LossTerms(total=total, goal_a=goal_a, goal_b=goal_b, joint=joint, traj=traj)
+
+
+# --------------------------------------------------------------------------- regression baselines
+def winner_modes(traj: torch.Tensor, agent: AgentBatch) -> torch.Tensor:
+    """(B,) int64 index of the mode with the smallest ADE to the true future over its valid steps.
+
+    ``traj``: (B, M, T, 2) own frame, metres. Samples without a valid future step get mode 0.
+    """
+    valid = agent.future_valid.to(traj.dtype)  # (B, T)
+    dist = torch.linalg.vector_norm(traj.detach() - agent.future_xy[:, None], dim=-1)  # (B, M, T)
+    ade = (dist * valid[:, None]).sum(dim=-1) / valid.sum(dim=-1).clamp(min=1.0)[:, None]
+    return ade.argmin(dim=1)
+
+
+def _agent_terms(traj: torch.Tensor, log_prob: torch.Tensor, agent: AgentBatch,
+                 mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """(winner MSE, mode cross-entropy) of one agent over the samples in ``mask`` with a valid future step."""
+    winner = winner_modes(traj, agent)
+    rows = torch.arange(traj.shape[0], device=traj.device)
+    regression = trajectory_loss(traj[rows, winner], agent, mask)
+    counted = (mask & agent.future_valid.any(dim=1)).to(log_prob.dtype)
+    nll = -log_prob.float()[rows, winner]
+    classification = (nll * counted).sum() / counted.sum().clamp(min=1.0)
+    return regression, classification
+
+
+def regression_losses(out: ModeRegressionOutput, batch: PairBatch, config: LossConfig) -> LossTerms:
+    """Winner-takes-all losses of a regression baseline (``cgtp_model.baselines.regression``'s docstring).
+
+    ``traj`` = the winners' MSE averaged over A and B; ``goal_a`` / ``goal_b`` = each agent's mode-score
+    cross-entropy against its winner; ``joint`` = 0. Switched-off terms are zero; samples with a future count.
+    """
+    mask = batch.has_future
+    reg_a, cls_a = _agent_terms(out.traj_a, out.log_prob_a, batch.a, mask)
+    reg_b, cls_b = _agent_terms(out.traj_b, out.log_prob_b, batch.b, mask)
+    zero = reg_a.new_zeros(())
+    goal_a = cls_a if config.goal_a else zero
+    goal_b = cls_b if config.goal_b else zero
+    traj = 0.5 * (reg_a + reg_b) if config.traj else zero
+    total = config.weight_goal_a * goal_a + config.weight_goal_b * goal_b + config.weight_traj * traj
+    return LossTerms(total=total, goal_a=goal_a, goal_b=goal_b, joint=zero, traj=traj)

@@ -16,14 +16,11 @@ Training queries (decision, see docs/model.md):
 
 from __future__ import annotations
 
-from typing import TypeAlias
-
 import torch
 from torch import nn
 
 from cgtp_data.store.schema import F_A, F_L, StoreDims
-from cgtp_model.baselines.regression import MarginalRegressionModel
-from cgtp_model.config import LossConfig, ModelConfig, ModelName
+from cgtp_model.config import LossConfig, ModelConfig
 from cgtp_model.data import AgentBatch, PairBatch
 from cgtp_model.modules.cgpnet import NEG_LOGIT, CGPNet
 from cgtp_model.modules.frames import FrameTransform, frame_transform
@@ -173,30 +170,3 @@ class CGTPModel(nn.Module):
             traj_a=take(traj_a.reshape(n, m, t, 2)), traj_b=take(traj_b.reshape(n, m, t, 2)),
             score=take(score), pair_index=take(pair_index), valid=take(valid),
         )
-
-
-TrainableModel: TypeAlias = CGTPModel | MarginalRegressionModel
-"""What ``cgtp-train`` trains: ``forward`` (teacher-forced outputs for the losses) and ``predict``."""
-
-
-def build_model(name: str, dims: StoreDims, config: ModelConfig, loss: LossConfig) -> TrainableModel:
-    """The trainable model named ``name`` (a :class:`~cgtp_model.config.ModelName` value)."""
-    if name == ModelName.CGTP.value:
-        return CGTPModel(dims, config, loss)
-    if name == ModelName.TNT.value:
-        from cgtp_model.baselines.tnt import TNTModel
-
-        return TNTModel(dims, config, loss)
-    if name == ModelName.LSTM_ED.value:
-        from cgtp_model.baselines.lstm_ed import LSTMEDModel
-
-        return LSTMEDModel(dims, config, loss)
-    if name == ModelName.VECTORNET_NOGNN.value:
-        from cgtp_model.baselines.vectornet_nognn import VectorNetNoGNNModel
-
-        return VectorNetNoGNNModel(dims, config, loss)
-    if name == ModelName.VECTORNET.value:
-        from cgtp_model.baselines.vectornet import VectorNetModel
-
-        return VectorNetModel(dims, config, loss)
-    raise ValueError(f"unknown model {name!r}; choose one of {[m.value for m in ModelName]}")

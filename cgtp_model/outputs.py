@@ -19,8 +19,9 @@ class SceneEncoding:
         history_feature: (N, 2 d_H) s_i^X = [local, global] of the agent's own history polyline.
         lane_node_feature: (N, P, G1, d_H) layer-L features of the lane nodes (vectors).
         lane_feature: (N, P, 2 d_H) [local, global] feature of each lane polyline.
-        goal_node_index: (G,) int64, the lane node each candidate of a lane maps to (candidate j ->
-            vector j, the last candidate -> the last vector).
+        goal_node_index: (N, P, G) int64, the lane node each candidate maps to (candidate j -> vector j
+            where that vector is valid, else vector j-1: the last candidate of a lane, full or short,
+            takes the last valid vector; see :func:`cgtp_model.modules.goinet.goal_node_index`).
     """
 
     history_feature: torch.Tensor
@@ -31,7 +32,7 @@ class SceneEncoding:
     def select(self, index: slice) -> SceneEncoding:
         """Rows ``index`` of every per-agent tensor."""
         return SceneEncoding(self.history_feature[index], self.lane_node_feature[index],
-                             self.lane_feature[index], self.goal_node_index)
+                             self.lane_feature[index], self.goal_node_index[index])
 
 
 @dataclass
@@ -81,3 +82,18 @@ class PairPrediction:
     score: torch.Tensor
     pair_index: torch.Tensor
     valid: torch.Tensor
+
+
+@dataclass
+class ModeRegressionOutput:
+    """Per-agent modes of a regression baseline, B samples, M modes, T future steps, own frames.
+
+    Attributes:
+        traj_a, traj_b: (B, M, T, 2) float32 regressed positions, metres, each agent's own frame.
+        log_prob_a, log_prob_b: (B, M) float32 log-softmax of the mode scores.
+    """
+
+    traj_a: torch.Tensor
+    log_prob_a: torch.Tensor
+    traj_b: torch.Tensor
+    log_prob_b: torch.Tensor

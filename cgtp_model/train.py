@@ -48,7 +48,7 @@ from cgtp_model.config import RunConfig
 from cgtp_model.data import PairBatch, StoreDataset, make_loader
 from cgtp_model.infer import compute_metrics, run_inference
 from cgtp_model.losses import LossTerms, compute_losses
-from cgtp_model.model import TrainableModel, build_model
+from cgtp_model.registry import TrainableModel, build_model
 
 logger = logging.getLogger(__name__)
 

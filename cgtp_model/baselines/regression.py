@@ -14,15 +14,15 @@ they "predict trajectory-pairs via pure regression". Its Argoverse table scores 
   (over valid steps) is the winner; its MSE is the regression term and the cross-entropy of the mode
   scores against the winner is the classification term.
 
-Loss terms (reported under :class:`~cgtp_model.losses.LossTerms`'s names, switched and weighted by
-``[loss]``): ``traj`` = the winners' MSE, averaged over A and B (``traj`` / ``weight_traj``);
-``goal_a`` / ``goal_b`` = A's / B's mode-score cross-entropy (``goal_a`` / ``weight_goal_a``, ...);
-``joint`` is always 0 (the pairs are not scored jointly). Samples count when they have a future.
+Loss terms (:func:`cgtp_model.losses.regression_losses`, re-exported here: the losses module sits
+below the baselines, which build on it, never the other way round), reported under
+:class:`~cgtp_model.losses.LossTerms`'s names and switched and weighted by ``[loss]``: ``traj`` = the
+winners' MSE, averaged over A and B (``traj`` / ``weight_traj``); ``goal_a`` / ``goal_b`` = A's / B's
+mode-score cross-entropy (``goal_a`` / ``weight_goal_a``, ...); ``joint`` is always 0 (the pairs are
+not scored jointly). Samples count when they have a future.
 """
 
 from __future__ import annotations
-
-from dataclasses import dataclass
 
 import torch
 from torch import nn
@@ -30,24 +30,11 @@ from torch import nn
 from cgtp_data.errors import ConfigError
 from cgtp_data.store.schema import StoreDims
 from cgtp_model.config import LossConfig, ModelConfig
-from cgtp_model.data import AgentBatch, PairBatch
-from cgtp_model.losses import LossTerms, trajectory_loss
-from cgtp_model.outputs import PairPrediction
+from cgtp_model.data import PairBatch
+from cgtp_model.losses import regression_losses, winner_modes
+from cgtp_model.outputs import ModeRegressionOutput, PairPrediction
 
-
-@dataclass
-class ModeRegressionOutput:
-    """Per-agent modes of a regression baseline, B samples, M modes, T future steps, own frames.
-
-    Attributes:
-        traj_a, traj_b: (B, M, T, 2) float32 regressed positions, metres, each agent's own frame.
-        log_prob_a, log_prob_b: (B, M) float32 log-softmax of the mode scores.
-    """
-
-    traj_a: torch.Tensor
-    log_prob_a: torch.Tensor
-    traj_b: torch.Tensor
-    log_prob_b: torch.Tensor
+__all__ = ["MarginalRegressionModel", "ModeRegressionOutput", "cat_agents", "regression_losses", "winner_modes"]
 
 
 def cat_agents(batch: PairBatch, name: str) -> torch.Tensor:
@@ -109,39 +96,3 @@ class MarginalRegressionModel(nn.Module):
             pair_index=take(torch.arange(pairs, device=score.device).expand(n, pairs)),
             valid=torch.ones(n, pairs, dtype=torch.bool, device=score.device),
         )
-
-
-def winner_modes(traj: torch.Tensor, agent: AgentBatch) -> torch.Tensor:
-    """(B,) int64 index of the mode with the smallest ADE to the true future over its valid steps.
-
-    ``traj``: (B, M, T, 2) own frame, metres. Samples without a valid future step get mode 0.
-    """
-    valid = agent.future_valid.to(traj.dtype)  # (B, T)
-    dist = torch.linalg.vector_norm(traj.detach() - agent.future_xy[:, None], dim=-1)  # (B, M, T)
-    ade = (dist * valid[:, None]).sum(dim=-1) / valid.sum(dim=-1).clamp(min=1.0)[:, None]
-    return ade.argmin(dim=1)
-
-
-def _agent_terms(traj: torch.Tensor, log_prob: torch.Tensor, agent: AgentBatch,
-                 mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """(winner MSE, mode cross-entropy) of one agent over the samples in ``mask`` with a valid future step."""
-    winner = winner_modes(traj, agent)
-    rows = torch.arange(traj.shape[0], device=traj.device)
-    regression = trajectory_loss(traj[rows, winner], agent, mask)
-    counted = (mask & agent.future_valid.any(dim=1)).to(log_prob.dtype)
-    nll = -log_prob.float()[rows, winner]
-    classification = (nll * counted).sum() / counted.sum().clamp(min=1.0)
-    return regression, classification
-
-
-def regression_losses(out: ModeRegressionOutput, batch: PairBatch, config: LossConfig) -> LossTerms:
-    """Winner-takes-all losses of a regression baseline (module docstring); switched-off terms are zero."""
-    mask = batch.has_future
-    reg_a, cls_a = _agent_terms(out.traj_a, out.log_prob_a, batch.a, mask)
-    reg_b, cls_b = _agent_terms(out.traj_b, out.log_prob_b, batch.b, mask)
-    zero = reg_a.new_zeros(())
-    goal_a = cls_a if config.goal_a else zero
-    goal_b = cls_b if config.goal_b else zero
-    traj = 0.5 * (reg_a + reg_b) if config.traj else zero
-    total = config.weight_goal_a * goal_a + config.weight_goal_b * goal_b + config.weight_traj * traj
-    return LossTerms(total=total, goal_a=goal_a, goal_b=goal_b, joint=zero, traj=traj)

@@ -60,7 +60,7 @@ class VectorNetModel(MarginalRegressionModel):
 
     def build_encoder(self) -> nn.Module:
         """The context encoder; its output (see :meth:`agent_features`) is 2 d_H wide."""
-        return GoINet(F_A, F_L, self.config.d_h, self.config.num_graph_layers)
+        return GoINet(F_A, F_L, self.config.d_h, self.config.num_graph_layers, self.config.position_scale_m)
 
     def agent_features(self, agent_vectors: torch.Tensor, agent_vectors_valid: torch.Tensor,
                        lane_vectors: torch.Tensor, lane_vectors_valid: torch.Tensor) -> torch.Tensor:

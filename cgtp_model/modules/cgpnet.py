@@ -79,7 +79,7 @@ class GoalHead(nn.Module):
         w_node, w_lane, w_goal, _ = self._weights()
         n, p, _, _ = enc.lane_node_feature.shape
         node = F.linear(enc.lane_node_feature, w_node)  # (N, P, G1, H)
-        node = _nodes_to_candidates(node, enc.goal_node_index.shape[0])  # (N, P, G, H)
+        node = _nodes_to_candidates(node, enc.goal_node_index)  # (N, P, G, H)
         lane = F.linear(enc.lane_feature, w_lane)[:, :, None, :]  # (N, P, 1, H)
         term = (node + lane).reshape(n, -1, node.shape[-1]) + F.linear(goal_xy / self.scale, w_goal, self.input.bias)
         hist = self._history_term(enc)
@@ -96,9 +96,9 @@ class GoalHead(nn.Module):
         """
         w_node, w_lane, w_goal, _ = self._weights()
         n, p, g1, d = enc.lane_node_feature.shape
-        g = enc.goal_node_index.shape[0]
+        g = enc.goal_node_index.shape[2]
         lane_idx = index // g
-        node_idx = lane_idx * g1 + enc.goal_node_index[index % g]
+        node_idx = lane_idx * g1 + torch.gather(enc.goal_node_index.reshape(n, p * g), 1, index)
         nodes = torch.gather(enc.lane_node_feature.reshape(n, p * g1, d), 1, node_idx[..., None].expand(-1, -1, d))
         lanes = torch.gather(enc.lane_feature, 1, lane_idx[..., None].expand(-1, -1, enc.lane_feature.shape[-1]))
         goals = torch.gather(goal_xy, 1, index[..., None].expand(-1, -1, 2))
@@ -137,16 +137,19 @@ class GoalSet:
     valid: torch.Tensor
 
 
-def _nodes_to_candidates(node: torch.Tensor, num_goals: int) -> torch.Tensor:
-    """Per-candidate copies of lane-node rows, (N, P, G1, H) -> (N, P, num_goals, H).
+def _nodes_to_candidates(node: torch.Tensor, node_index: torch.Tensor) -> torch.Tensor:
+    """Per-candidate copies of lane-node rows, (N, P, G1, H) -> (N, P, Gs, H) for ``node_index`` (N, P, Gs).
 
-    The map is GoINet's fixed one (candidate j -> node min(j, G1-1)), so it is a slice plus at most one
-    repeat of the last node (much faster than ``index_select`` on CPU).
+    ``node_index[..., j]`` is j or j-1 (:func:`~cgtp_model.modules.goinet.goal_node_index`), so this is
+    a choice between two shifted slices (much faster than a gather or ``index_select`` on CPU).
     """
-    g1 = node.shape[2]
-    if num_goals <= g1:
-        return node[:, :, :num_goals]
-    return torch.cat([node, node[:, :, -1:].expand(-1, -1, num_goals - g1, -1)], dim=2)
+    g1, gs = node.shape[2], node_index.shape[2]
+    own = node[:, :, : min(gs, g1)]
+    if gs > g1:  # candidate G-1 has no vector of its own: both choices are the last vector
+        own = torch.cat([own, node[:, :, -1:]], dim=2)
+    prev = torch.cat([node[:, :, :1], node[:, :, : gs - 1]], dim=2)
+    starts_here = node_index == torch.arange(gs, device=node_index.device)
+    return torch.where(starts_here[..., None], own, prev)
 
 
 def _extent(used: torch.Tensor) -> int:
@@ -202,7 +205,7 @@ class CGPNet(nn.Module):
         lanes_used = _extent(valid_pg.any(dim=2).any(dim=0))
         goals_used = _extent(valid_pg.any(dim=1).any(dim=0))
         sub = SceneEncoding(enc.history_feature, enc.lane_node_feature[:, :lanes_used],
-                            enc.lane_feature[:, :lanes_used], enc.goal_node_index[:goals_used])
+                            enc.lane_feature[:, :lanes_used], enc.goal_node_index[:, :lanes_used, :goals_used])
         sub_xy = goal_xy.view(n, p, g, 2)[:, :lanes_used, :goals_used].reshape(n, -1, 2)
         sub_valid = valid_pg[:, :lanes_used, :goals_used].reshape(n, -1)
         pre = head.candidate_term(sub, sub_xy)

@@ -13,7 +13,8 @@ Per agent i (in its own frame):
 - ``s_i^X`` = [local, global] of polyline 0 (i's own history);
 - ``s_i^{g,k}`` = [layer-L feature of the lane node at candidate k, local, global of its lane]. Lane
   nodes are the G-1 vectors between consecutive candidates: candidate j of a lane maps to the vector
-  starting at it (node j) and the last candidate to the last vector (node G-2), which ends at it.
+  starting at it (node j) and, where that vector is masked (the last candidate of a full lane, or the
+  last valid candidate of a short one), to the vector ending at it (node j-1).
   ``s_i^{g,k}`` is never materialised: :class:`SceneEncoding` keeps the node and lane parts and the
   goal heads project them separately (exactly a Linear on the concatenation).
 """
@@ -21,6 +22,7 @@ Per agent i (in its own frame):
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import torch
 from torch import nn
@@ -130,12 +132,32 @@ class GlobalAttention(nn.Module):
         return out * valid[..., None].to(out.dtype)
 
 
-class GoINet(nn.Module):
-    """Hierarchical context encoder (see the module docstring).
+@dataclass
+class PolylineFeatures:
+    """The local (pre-attention) part of GoINet for N agents, each in its own frame.
+
+    Attributes:
+        lane_nodes: (N, P, G1, d_H) layer-L features of the lane nodes (vectors), zeros where invalid.
+        local: (N, O1 + P, d_H) local feature of every polyline (agents first, then lanes).
+        valid: (N, O1 + P) bool, the polyline has a valid vector (the agent's own, index 0, always True).
+        num_agent_polylines: O1.
+    """
+
+    lane_nodes: torch.Tensor
+    local: torch.Tensor
+    valid: torch.Tensor
+    num_agent_polylines: int
+
+
+class PolylineEncoder(nn.Module):
+    """Input scaling and the two local graphs (agent and lane polylines): GoINet without the attention.
+
+    VectorNet(noGNN) uses this part alone, GoINet (and so CGTP, TNT and VectorNet) adds the global
+    attention on top, so the variants differ by the attention only (in parameters and in features).
 
     Args:
         agent_features: F_A, width of an agent vector. lane_features: F_L, width of a lane vector.
-        d_h: first-layer half width (16). num_layers: L (3).
+        d_h: first-layer half width (16). num_layers: L (3). position_scale_m: coordinates are divided by it.
     """
 
     def __init__(self, agent_features: int, lane_features: int, d_h: int = 16, num_layers: int = 3,
@@ -151,6 +173,67 @@ class GoINet(nn.Module):
         self.agent_graph = LocalGraph(agent_features, d_h, num_layers)
         self.lane_graph = LocalGraph(lane_features, d_h, num_layers)
         self.d_big_h = self.agent_graph.out_features
+
+    def polylines(self, agent_vectors: torch.Tensor, agent_vectors_valid: torch.Tensor, lane_vectors: torch.Tensor,
+                  lane_vectors_valid: torch.Tensor) -> PolylineFeatures:
+        """Local features of N agents' polylines.
+
+        Args:
+            agent_vectors: (N, O1, Tv, F_A) float32, own frame, metres; agent_vectors_valid (N, O1, Tv) bool.
+            lane_vectors: (N, P, G1, F_L) float32, own frame, metres; lane_vectors_valid (N, P, G1) bool.
+        """
+        _, agent_local = self.agent_graph(agent_vectors * self.agent_scale, agent_vectors_valid)
+        # Lane slots / tail nodes invalid in the whole batch give zeros: run the graph on the used block only.
+        n, p, g1 = lane_vectors_valid.shape
+        p_used = _extent(lane_vectors_valid.any(dim=2).any(dim=0))
+        g_used = _extent(lane_vectors_valid.any(dim=1).any(dim=0))
+        sub_nodes, sub_local = self.lane_graph(lane_vectors[:, :p_used, :g_used] * self.lane_scale,
+                                               lane_vectors_valid[:, :p_used, :g_used])
+        if p_used == p and g_used == g1:
+            lane_nodes, lane_local = sub_nodes, sub_local
+        else:
+            lane_nodes = sub_nodes.new_zeros(n, p, g1, sub_nodes.shape[-1])
+            lane_nodes[:, :p_used, :g_used] = sub_nodes
+            lane_local = sub_local.new_zeros(n, p, sub_local.shape[-1])
+            lane_local[:, :p_used] = sub_local
+        local = torch.cat([agent_local, lane_local], dim=1)
+        valid = torch.cat([agent_vectors_valid.any(-1), lane_vectors_valid.any(-1)], dim=1)
+        valid = valid.clone()
+        valid[:, 0] = True  # the agent's own polyline always counts (a lone point is still the agent)
+        return PolylineFeatures(lane_nodes=lane_nodes, local=local, valid=valid,
+                                num_agent_polylines=agent_vectors.shape[1])
+
+
+def goal_node_index(lane_vectors_valid: torch.Tensor) -> torch.Tensor:
+    """The lane node (vector) each goal candidate maps to, per agent and lane.
+
+    Candidate j maps to the vector that starts at it (node j) where that vector is valid, else to the
+    vector that ends at it (node j-1): so the last candidate of a lane (full, j = G-1, or short, the
+    last valid one) takes the last *valid* vector, never a masked one.
+
+    Args:
+        lane_vectors_valid: (N, P, G1) bool.
+
+    Returns:
+        (N, P, G1 + 1) int64 node indices in [0, G1 - 1].
+    """
+    n, p, g1 = lane_vectors_valid.shape
+    j = torch.arange(g1 + 1, device=lane_vectors_valid.device)
+    starts_here = torch.cat([lane_vectors_valid, lane_vectors_valid.new_zeros(n, p, 1)], dim=2)
+    return torch.where(starts_here, j, (j - 1).clamp(min=0))
+
+
+class GoINet(PolylineEncoder):
+    """Hierarchical context encoder (see the module docstring): :class:`PolylineEncoder` + global attention.
+
+    Args:
+        agent_features: F_A, width of an agent vector. lane_features: F_L, width of a lane vector.
+        d_h: first-layer half width (16). num_layers: L (3). position_scale_m: input scaling of coordinates.
+    """
+
+    def __init__(self, agent_features: int, lane_features: int, d_h: int = 16, num_layers: int = 3,
+                 position_scale_m: float = 10.0) -> None:
+        super().__init__(agent_features, lane_features, d_h, num_layers, position_scale_m)
         self.attention = GlobalAttention(self.d_big_h)
 
     @property
@@ -176,31 +259,11 @@ class GoINet(nn.Module):
             agent_vectors: (N, O1, Tv, F_A) float32, own frame; agent_vectors_valid (N, O1, Tv) bool.
             lane_vectors: (N, P, G1, F_L) float32, own frame; lane_vectors_valid (N, P, G1) bool.
         """
-        agent_vectors = agent_vectors * self.agent_scale
-        lane_vectors = lane_vectors * self.lane_scale
-        _, agent_local = self.agent_graph(agent_vectors, agent_vectors_valid)
-        # Lane slots / tail nodes invalid in the whole batch give zeros: run the graph on the used block only.
-        n, p, g1 = lane_vectors_valid.shape
-        p_used = _extent(lane_vectors_valid.any(dim=2).any(dim=0))
-        g_used = _extent(lane_vectors_valid.any(dim=1).any(dim=0))
-        sub_nodes, sub_local = self.lane_graph(lane_vectors[:, :p_used, :g_used],
-                                               lane_vectors_valid[:, :p_used, :g_used])
-        if p_used == p and g_used == g1:
-            lane_nodes, lane_local = sub_nodes, sub_local
-        else:
-            lane_nodes = sub_nodes.new_zeros(n, p, g1, sub_nodes.shape[-1])
-            lane_nodes[:, :p_used, :g_used] = sub_nodes
-            lane_local = sub_local.new_zeros(n, p, sub_local.shape[-1])
-            lane_local[:, :p_used] = sub_local
-        local = torch.cat([agent_local, lane_local], dim=1)
-        poly_valid = torch.cat([agent_vectors_valid.any(-1), lane_vectors_valid.any(-1)], dim=1)
-        poly_valid = poly_valid.clone()
-        poly_valid[:, 0] = True  # the agent's own polyline always attends (a lone point is still the agent)
-        glob = self.attention(local, poly_valid)
-        o1 = agent_vectors.shape[1]
+        poly = self.polylines(agent_vectors, agent_vectors_valid, lane_vectors, lane_vectors_valid)
+        local = poly.local
+        glob = self.attention(local, poly.valid)
+        o1 = poly.num_agent_polylines
         history = torch.cat([local[:, 0], glob[:, 0]], dim=-1)
         lanes = torch.cat([local[:, o1:], glob[:, o1:]], dim=-1)
-        g1 = lane_vectors.shape[2]
-        goal_node = torch.clamp(torch.arange(g1 + 1, device=lane_vectors.device), max=g1 - 1)
-        return SceneEncoding(history_feature=history, lane_node_feature=lane_nodes, lane_feature=lanes,
-                             goal_node_index=goal_node)
+        return SceneEncoding(history_feature=history, lane_node_feature=poly.lane_nodes, lane_feature=lanes,
+                             goal_node_index=goal_node_index(lane_vectors_valid))

@@ -16,7 +16,7 @@ from cgtp_model.cli import train as train_cli
 from cgtp_model.config import LossConfig, ModelConfig, load_run_config
 from cgtp_model.data import PairBatch, StoreDataset
 from cgtp_model.losses import compute_losses
-from cgtp_model.model import build_model
+from cgtp_model.registry import build_model
 from tests.cgtp_model.store_builder import TINY_DIMS
 
 BASELINES = ("lstm-ed", "vectornet-nognn", "vectornet")

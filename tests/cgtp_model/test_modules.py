@@ -54,7 +54,8 @@ def test_goinet_shapes(batch: PairBatch) -> None:
     assert enc.history_feature.shape == (6, 192)
     assert enc.lane_node_feature.shape == (6, d.num_lanes, d.goals_per_lane - 1, 96)
     assert enc.lane_feature.shape == (6, d.num_lanes, 192)
-    assert enc.goal_node_index.tolist()[-2:] == [d.goals_per_lane - 2, d.goals_per_lane - 2]
+    assert enc.goal_node_index.shape == (6, d.num_lanes, d.goals_per_lane)
+    assert enc.goal_node_index[0, 0].tolist()[-2:] == [d.goals_per_lane - 2, d.goals_per_lane - 2]
 
 
 @pytest.mark.unit
@@ -81,7 +82,7 @@ def test_conditional_head_reacts_to_the_query(batch: PairBatch) -> None:
     b = batch.b
     enc_b = net(b.agent_vectors, b.agent_vectors_valid, b.lane_vectors, b.lane_vectors_valid)
     enc_b = type(enc_b)(*(t.detach() for t in (enc_b.history_feature, enc_b.lane_node_feature,
-                                                enc_b.lane_feature)), enc_b.goal_node_index)
+                                                enc_b.lane_feature, enc_b.goal_node_index)))
     near = torch.tensor([[[0.0, 4.0]]]).expand(6, 1, 2)
     far = torch.tensor([[[-3.5, 16.0]]]).expand(6, 1, 2)
 
@@ -98,7 +99,7 @@ def test_conditional_head_reacts_to_the_query(batch: PairBatch) -> None:
     queries = torch.cat([near, far])
     targets = torch.tensor([target_near] * 6 + [target_far] * 6)
     enc2 = type(enc_b)(*(torch.cat([t, t]) for t in (enc_b.history_feature, enc_b.lane_node_feature,
-                                                      enc_b.lane_feature)), enc_b.goal_node_index)
+                                                      enc_b.lane_feature, enc_b.goal_node_index)))
     goals2, valid2 = torch.cat([b.goal_xy, b.goal_xy]), torch.cat([b.goal_valid, b.goal_valid])
     opt = torch.optim.Adam(cgp.b_seg.parameters(), lr=3e-3)
     for _ in range(250):
