@@ -51,6 +51,14 @@ class ModelConfig:
         position_scale_m: positions fed to the MLP heads and GRUs are divided by this (metres), and
             the trajectory head's output multiplied by it; a fixed input normalisation.
         goal_uses_history: also feed s_i^X to the four goal heads (not in the paper; off by default).
+        goal_nms: how CGTP and TNT pick the top_k goals of A's marginal and of each of B's (conditional
+            or marginal) distributions: True takes the ``goal_nms_candidates`` best candidates and keeps,
+            in score order, those at least ``goal_nms_threshold_m`` from every goal kept before (TNT's
+            M = 50 targets + NMS); False is the paper's plain top-K (adjacent candidates 0.5 m apart on a
+            smooth score peak, so the 25 pairs collapse into one). Used in training (L_joint's pairs)
+            and inference alike.
+        goal_nms_candidates: M, the candidates NMS looks at (>= top_k).
+        goal_nms_threshold_m: minimum distance between two kept goals' candidates, metres.
     """
 
     d_h: int = 16
@@ -61,6 +69,9 @@ class ModelConfig:
     top_k: int = 5
     position_scale_m: float = 10.0
     goal_uses_history: bool = False
+    goal_nms: bool = True
+    goal_nms_candidates: int = 50
+    goal_nms_threshold_m: float = 2.0
 
     @property
     def d_big_h(self) -> int:
@@ -73,6 +84,11 @@ class ModelConfig:
                 raise ConfigError(f"[model] {name} must be >= 1, got {getattr(self, name)}")
         if self.position_scale_m <= 0:
             raise ConfigError(f"[model] position_scale_m must be > 0, got {self.position_scale_m}")
+        if self.goal_nms_candidates < self.top_k:
+            raise ConfigError(f"[model] goal_nms_candidates ({self.goal_nms_candidates}) must be >= top_k"
+                              f" ({self.top_k})")
+        if self.goal_nms_threshold_m < 0:
+            raise ConfigError(f"[model] goal_nms_threshold_m must be >= 0, got {self.goal_nms_threshold_m}")
 
 
 @dataclass(frozen=True)

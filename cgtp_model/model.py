@@ -22,11 +22,11 @@ from torch import nn
 from cgtp_data.store.schema import F_A, F_L, StoreDims
 from cgtp_model.config import LossConfig, ModelConfig
 from cgtp_model.data import AgentBatch, PairBatch
-from cgtp_model.modules.cgpnet import NEG_LOGIT, CGPNet
+from cgtp_model.modules.cgpnet import NEG_LOGIT, CGPNet, GoalSelection, pair_log_scores, select_goals
 from cgtp_model.modules.frames import FrameTransform, frame_transform
 from cgtp_model.modules.goinet import GoINet
 from cgtp_model.modules.gtfnet import GTFNet
-from cgtp_model.modules.targets import nearest_candidates, previous_other_positions
+from cgtp_model.modules.targets import joint_target, nearest_candidates, previous_other_positions
 from cgtp_model.outputs import PairPrediction, SceneEncoding, TrainOutput
 
 
@@ -47,8 +47,10 @@ class CGTPModel(nn.Module):
         self.config = config
         self.loss_config = loss
         self.goinet = GoINet(F_A, F_L, config.d_h, config.num_graph_layers, config.position_scale_m)
+        selection = GoalSelection(k=config.top_k, nms=config.goal_nms, num_candidates=config.goal_nms_candidates,
+                                  threshold_m=config.goal_nms_threshold_m)
         self.cgpnet = CGPNet(self.goinet.d_big_h, config.mlp_hidden, config.top_k, conditional,
-                             config.position_scale_m, config.goal_uses_history)
+                             config.position_scale_m, config.goal_uses_history, selection)
         self.gtfnet = GTFNet(self.goinet.history_features, config.gru_hidden, config.gru_layers,
                              config.position_scale_m, interactive)
 
@@ -114,27 +116,29 @@ class CGTPModel(nn.Module):
     def _joint_scores(self, enc_a: SceneEncoding, enc_b: SceneEncoding, a: AgentBatch, b: AgentBatch,
                       lp_a: torch.Tensor, end_a: torch.Tensor, end_b: torch.Tensor,
                       a_to_b: FrameTransform) -> tuple[torch.Tensor, torch.Tensor]:
+        """The 𝒦² pair log-scores as at inference, and the target pair (see the module docstring).
+
+        Returns:
+            (B, 𝒦²) log pi(B|A) pi(A) (A-major, invalid pairs NEG_LOGIT) and (B,) int64 target kappa.
+        """
         cgp = self.cgpnet
         goals_a = cgp.top_goals(lp_a, a.goal_xy, a.goal_valid, cgp.a_reg, enc_a)  # (B, 1, k)
         query = a_to_b.apply(goals_a.goal_xy[:, 0].detach())
         lp_bq = cgp.log_prob(cgp.b_seg, enc_b, b.goal_xy, b.goal_valid, query)  # (B, k, K)
-        k = min(cgp.top_k, lp_bq.shape[-1])
-        top_b = lp_bq.topk(k, dim=-1)
-        log_a = goals_a.log_prob[:, 0, :, None]
+        idx_b = select_goals(lp_bq, b.goal_xy, b.goal_valid, cgp.selection)  # (B, k, k)
+        log_a = goals_a.log_prob[:, 0]
         if not self.loss_config.joint_grad_to_marginal:
             # L_joint^g then trains B's conditional scores only; A's marginal learns from L_A^g alone.
             log_a = log_a.detach()
-        joint = log_a + top_b.values  # (B, k, k)
-        n = joint.shape[0]
-        cand_a = torch.gather(a.goal_xy, 1, goals_a.index[:, 0, :, None].expand(-1, -1, 2))  # (B, k, 2)
-        idx_b = top_b.indices.reshape(n, k * k)
-        cand_b = torch.gather(b.goal_xy, 1, idx_b[..., None].expand(-1, -1, 2)).reshape(n, k, k, 2)
-        dist = (torch.linalg.vector_norm(cand_a - end_a[:, None], dim=-1)[:, :, None]
-                + torch.linalg.vector_norm(cand_b - end_b[:, None, None], dim=-1))
-        valid = goals_a.valid[:, 0, :, None] & torch.gather(b.goal_valid, 1, idx_b).reshape(n, k, k)
-        dist = dist.masked_fill(~valid, float("inf"))
-        joint = joint.masked_fill(~valid, NEG_LOGIT)
-        return joint.reshape(n, k * k), dist.reshape(n, k * k).argmin(dim=1)
+        joint = pair_log_scores(log_a, torch.gather(lp_bq, 2, idx_b))  # (B, k*k)
+        n, q, k = idx_b.shape
+        cand_a = torch.gather(a.goal_xy, 1, goals_a.index[:, 0, :, None].expand(-1, -1, 2))  # (B, q, 2)
+        flat_b = idx_b.reshape(n, q * k)
+        cand_b = torch.gather(b.goal_xy, 1, flat_b[..., None].expand(-1, -1, 2)).reshape(n, q, k, 2)
+        valid_b = torch.gather(b.goal_valid, 1, flat_b).reshape(n, q, k)
+        target = joint_target(cand_a, goals_a.valid[:, 0], cand_b, valid_b, end_a, end_b)
+        valid = (goals_a.valid[:, 0, :, None] & valid_b).reshape(n, q * k)
+        return joint.masked_fill(~valid, NEG_LOGIT), target
 
     @torch.no_grad()
     def predict(self, batch: PairBatch) -> PairPrediction:
@@ -149,7 +153,7 @@ class CGTPModel(nn.Module):
         m = q * k
         goal_a = goals_a.goal_xy[:, 0, :, None, :].expand(-1, -1, k, -1).reshape(n, m, 2)
         goal_b = goals_b.goal_xy.reshape(n, m, 2)
-        log_score = (goals_a.log_prob[:, 0, :, None] + goals_b.log_prob).reshape(n, m)
+        log_score = pair_log_scores(goals_a.log_prob[:, 0], goals_b.log_prob)  # (B, m), kappa = k q + j
         valid = (goals_a.valid[:, 0, :, None] & goals_b.valid).reshape(n, m)
         traj_a, traj_b = self.gtfnet(
             goal_a.reshape(n * m, 2), goal_b.reshape(n * m, 2),

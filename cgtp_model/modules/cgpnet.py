@@ -116,9 +116,9 @@ class GoalHead(nn.Module):
     def finish(self, pre: torch.Tensor) -> torch.Tensor:
         """First-layer pre-activation (..., hidden) -> output (..., out_features)."""
         hidden = torch.relu(self.hidden(torch.relu(pre)))
-        if self.output.out_features == 1:  # logits: autocast dtype (cast to float32 before the softmax)
-            return self.output(hidden)
-        return fp32_linear(self.output, hidden)  # offsets: float32 (centimetres matter)
+        # Logits and offsets leave in float32 even under autocast: bf16 keeps 8 bits of mantissa, so two
+        # logits near 10 that differ by less than 0.06 would tie, and offsets need centimetres.
+        return fp32_linear(self.output, hidden)
 
 
 @dataclass
@@ -152,6 +152,78 @@ def _nodes_to_candidates(node: torch.Tensor, node_index: torch.Tensor) -> torch.
     return torch.where(starts_here[..., None], own, prev)
 
 
+@dataclass(frozen=True)
+class GoalSelection:
+    """How 𝒦 goals are taken from a distribution over candidates (``[model] goal_*`` in the config).
+
+    Attributes:
+        k: 𝒦, goals kept per distribution.
+        nms: True: the ``num_candidates`` best candidates by score, then greedily (in score order) those
+            at least ``threshold_m`` from every goal already kept (TNT's M = 50 targets + NMS); False:
+            the paper's plain top 𝒦 (on a smooth score peak, 𝒦 adjacent candidates 0.5 m apart).
+        num_candidates: M, the candidates NMS looks at.
+        threshold_m: minimum distance between two kept goals' candidates, metres (same frame).
+    """
+
+    k: int = 5
+    nms: bool = True
+    num_candidates: int = 50
+    threshold_m: float = 2.0
+
+
+def select_goals(log_prob: torch.Tensor, goal_xy: torch.Tensor, goal_valid: torch.Tensor,
+                 selection: GoalSelection) -> torch.Tensor:
+    """Indices of the 𝒦 goals of each distribution, best score first.
+
+    With NMS, where fewer than 𝒦 valid candidates among the M best survive, the best skipped ones
+    fill the remaining slots in score order (valid before invalid), so the output always has 𝒦
+    entries; only then can two goals be closer than the threshold.
+
+    Args:
+        log_prob: (N, Q, K) scores (any monotone form), invalid candidates lowest.
+        goal_xy: (N, K, 2) candidates, metres. goal_valid: (N, K) bool.
+        selection: 𝒦, the switch, M and the threshold.
+
+    Returns:
+        (N, Q, min(𝒦, K)) int64 candidate indices (no gradient).
+    """
+    n, q, kc = log_prob.shape
+    k = min(selection.k, kc)
+    if not selection.nms or selection.threshold_m <= 0 or k == 1:
+        return log_prob.detach().topk(k, dim=-1).indices
+    m = min(max(selection.num_candidates, k), kc)
+    with torch.no_grad():
+        top = log_prob.detach().topk(m, dim=-1).indices.reshape(n * q, m)  # score order
+        rows = torch.arange(n, device=top.device).repeat_interleave(q)
+        pos = goal_xy.detach().float()[rows[:, None], top]  # (R, M, 2)
+        valid = goal_valid[rows[:, None], top]  # (R, M)
+        close = torch.linalg.vector_norm(pos[:, :, None] - pos[:, None], dim=-1) < selection.threshold_m
+        taken = torch.zeros_like(valid)
+        count = torch.zeros(n * q, dtype=torch.int64, device=top.device)
+        for j in range(m):
+            accept = valid[:, j] & (count < k) & ~(close[:, j] & taken).any(dim=1)
+            taken[:, j] = accept
+            count += accept.to(torch.int64)
+            if j + 1 >= k and bool((count >= k).all()):
+                break
+        slot = torch.arange(m, device=top.device).expand(n * q, m)
+        rank = torch.where(taken, slot, torch.where(valid, slot + m, slot + 2 * m))
+        order = rank.argsort(dim=1)[:, :k]
+        return torch.gather(top, 1, order).reshape(n, q, k)
+
+
+def pair_log_scores(log_prob_a: torch.Tensor, log_prob_b: torch.Tensor) -> torch.Tensor:
+    """Joint log-scores log pi(B|A) + log pi(A) of the pairs, flattened A-major (kappa = 𝒦 q + k).
+
+    Args:
+        log_prob_a: (B, Q) log pi of A's Q goals. log_prob_b: (B, Q, S) log pi of B's S goals given A's goal q.
+
+    Returns:
+        (B, Q * S), entry q * S + k for A's goal q and B's goal k.
+    """
+    return (log_prob_a[:, :, None] + log_prob_b).reshape(log_prob_a.shape[0], -1)
+
+
 def _extent(used: torch.Tensor) -> int:
     """1 + the last True index of a 1-D bool tensor (at least 1)."""
     idx = torch.nonzero(used)
@@ -170,12 +242,15 @@ class CGPNet(nn.Module):
         d_big_h: d_H of GoINet. hidden: MLP hidden units (128). top_k: 𝒦 (5).
         conditional: B's heads take A's goal as a query (CGTP) or not (TNT).
         position_scale_m: input normalisation of positions.
+        selection: how the 𝒦 goals are picked; None: the paper's plain top ``top_k``.
     """
 
     def __init__(self, d_big_h: int, hidden: int = 128, top_k: int = 5, conditional: bool = True,
-                 position_scale_m: float = 10.0, uses_history: bool = False) -> None:
+                 position_scale_m: float = 10.0, uses_history: bool = False,
+                 selection: GoalSelection | None = None) -> None:
         super().__init__()
-        self.top_k = top_k
+        self.selection = selection if selection is not None else GoalSelection(k=top_k, nms=False)
+        self.top_k = self.selection.k
         self.conditional = conditional
         h = uses_history
         self.a_seg = GoalHead(d_big_h, hidden, 1, False, position_scale_m, h)
@@ -241,23 +316,22 @@ class CGPNet(nn.Module):
 
     def top_goals(self, log_prob: torch.Tensor, goal_xy: torch.Tensor, goal_valid: torch.Tensor,
                   reg: GoalHead, enc: SceneEncoding, query_xy: torch.Tensor | None = None) -> GoalSet:
-        """The top 𝒦 candidates of each distribution, with their regressed goals.
+        """The 𝒦 goals of each distribution (:func:`select_goals`), with their regressed goals.
 
         Args:
             log_prob: (N, K) or (N, Q, K). query_xy: (N, Q, 2) when log_prob has queries.
         """
         lp = log_prob if log_prob.dim() == 3 else log_prob[:, None]
-        k = min(self.top_k, lp.shape[-1])
-        top = lp.topk(k, dim=-1)
-        n, q, _ = top.indices.shape
-        flat_idx = top.indices.reshape(n, q * k)
+        index = select_goals(lp, goal_xy, goal_valid, self.selection)
+        n, q, k = index.shape
+        flat_idx = index.reshape(n, q * k)
         cand = torch.gather(goal_xy, 1, flat_idx[..., None].expand(-1, -1, 2)).reshape(n, q, k, 2)
         valid = torch.gather(goal_valid, 1, flat_idx).reshape(n, q, k)
         if query_xy is None:
             off = self.offsets(reg, enc, goal_xy, flat_idx).reshape(n, q, k, 2)
         else:
-            off = self.offsets(reg, enc, goal_xy, top.indices, query_xy)
-        return GoalSet(index=top.indices, log_prob=top.values, goal_xy=cand + off, valid=valid)
+            off = self.offsets(reg, enc, goal_xy, index, query_xy)
+        return GoalSet(index=index, log_prob=torch.gather(lp, 2, index), goal_xy=cand + off, valid=valid)
 
     # ----------------------------------------------------------------- inference
     def forward(self, enc_a: SceneEncoding, enc_b: SceneEncoding, goal_xy_a: torch.Tensor,

@@ -22,6 +22,28 @@ def nearest_candidates(goal_xy: torch.Tensor, goal_valid: torch.Tensor, point_xy
     return dist.topk(min(count, dist.shape[1]), dim=1, largest=False).indices
 
 
+def joint_target(cand_a: torch.Tensor, valid_a: torch.Tensor, cand_b: torch.Tensor, valid_b: torch.Tensor,
+                 end_a: torch.Tensor, end_b: torch.Tensor) -> torch.Tensor:
+    """The pair whose candidates best match both true endpoints: L_joint^g's target, A-major.
+
+    The pair (q, k) (A's goal q, B's goal k under query q) scores ``|cand_a[q] - end_a| +
+    |cand_b[q, k] - end_b|``; invalid pairs never win unless every pair is invalid.
+
+    Args:
+        cand_a: (B, Q, 2) A's goal candidates, A's frame. valid_a: (B, Q) bool.
+        cand_b: (B, Q, S, 2) B's goal candidates per query, B's frame. valid_b: (B, Q, S) bool.
+        end_a, end_b: (B, 2) true endpoints, each in its own agent's frame, metres.
+
+    Returns:
+        (B,) int64 kappa = S q + k (the flattening of :func:`~cgtp_model.modules.cgpnet.pair_log_scores`).
+    """
+    n = cand_a.shape[0]
+    dist = (torch.linalg.vector_norm(cand_a - end_a[:, None], dim=-1)[:, :, None]
+            + torch.linalg.vector_norm(cand_b - end_b[:, None, None], dim=-1))  # (B, Q, S)
+    dist = dist.masked_fill(~(valid_a[:, :, None] & valid_b), float("inf"))
+    return dist.reshape(n, -1).argmin(dim=1)
+
+
 def forward_fill(xy: torch.Tensor, valid: torch.Tensor, start_xy: torch.Tensor) -> torch.Tensor:
     """Replace invalid steps by the last valid one (``start_xy`` before the first valid step).
 

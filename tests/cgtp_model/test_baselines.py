@@ -10,12 +10,20 @@ from pathlib import Path
 import pytest
 import torch
 
-from cgtp_model.baselines.regression import MarginalRegressionModel, ModeRegressionOutput, regression_losses
+from cgtp_model.baselines.regression import (
+    MarginalRegressionModel,
+    ModeRegressionOutput,
+    cat_agents,
+    regression_losses,
+)
+from cgtp_model.baselines.vectornet import VectorNetModel
+from cgtp_model.baselines.vectornet_nognn import VectorNetNoGNNModel
 from cgtp_model.cli import eval as eval_cli
 from cgtp_model.cli import train as train_cli
 from cgtp_model.config import LossConfig, ModelConfig, load_run_config
 from cgtp_model.data import PairBatch, StoreDataset
 from cgtp_model.losses import compute_losses
+from cgtp_model.model import CGTPModel
 from cgtp_model.registry import build_model
 from tests.cgtp_model.store_builder import TINY_DIMS
 
@@ -78,16 +86,41 @@ def test_lstm_ed_sees_only_its_own_history(batch: PairBatch) -> None:
 
 @pytest.mark.unit
 def test_vectornet_variants_differ_only_by_the_global_graph(batch: PairBatch) -> None:
-    with_gnn, without = _model("vectornet"), _model("vectornet-nognn")
-    names_gnn = {n for n, _ in with_gnn.named_parameters()}
-    names_no = {n for n, _ in without.named_parameters()}
-    assert any(".attention." in n for n in names_gnn)
-    assert not any("attention" in n for n in names_no)
-    # Same local graphs and head: the noGNN parameters are VectorNet's minus the attention.
-    assert {n.replace("encoder.", "") for n in names_no} == {
-        n.replace("encoder.", "") for n in names_gnn if ".attention." not in n}
-    # The context still reaches the noGNN head, through the max-pool over polylines.
+    config = ModelConfig(position_scale_m=5.0)  # not the default, so a scale that is not passed on shows
+    torch.manual_seed(0)
+    with_gnn = build_model("vectornet", TINY_DIMS, config, LOSS)
+    torch.manual_seed(1)
+    without = build_model("vectornet-nognn", TINY_DIMS, config, LOSS)
+    assert isinstance(with_gnn, VectorNetModel) and isinstance(without, VectorNetNoGNNModel)
+    params_gnn = {n: p.shape for n, p in with_gnn.named_parameters()}
+    params_no = {n: p.shape for n, p in without.named_parameters()}
+    assert any(".attention." in n for n in params_gnn)
+    # Parameters: the noGNN ones are VectorNet's minus the attention, by name and by shape.
+    assert params_no == {n: shape for n, shape in params_gnn.items() if ".attention." not in n}
+    # Input scaling: the same as CGTP's GoINet for the same config, in both variants.
+    cgtp = CGTPModel(TINY_DIMS, config, LossConfig())
+    for model in (with_gnn, without):
+        assert torch.equal(model.encoder.agent_scale, cgtp.goinet.agent_scale)
+        assert torch.equal(model.encoder.lane_scale, cgtp.goinet.lane_scale)
+    assert float(cgtp.goinet.lane_scale[0]) == pytest.approx(1 / 5.0)
+    # Features: with VectorNet's weights, the noGNN feature is [VectorNet's local feature of the agent's own
+    # polyline (the first half of s^X, before attention), max of VectorNet's local features over polylines].
+    shared = {k: v for k, v in with_gnn.state_dict().items() if ".attention." not in k}
+    without.load_state_dict(shared, strict=True)
+    with_gnn.eval()
     without.eval()
+    args = [cat_agents(batch, f) for f in ("agent_vectors", "agent_vectors_valid", "lane_vectors",
+                                           "lane_vectors_valid")]
+    with torch.no_grad():
+        feat_gnn = with_gnn.agent_features(*args)
+        feat_no = without.agent_features(*args)
+        poly = with_gnn.encoder.polylines(*args)
+    d = config.d_big_h
+    assert torch.equal(feat_no[:, :d], feat_gnn[:, :d])
+    pooled = poly.local.masked_fill(~poly.valid[..., None], -torch.inf).amax(dim=1)
+    assert torch.equal(feat_no[:, d:], pooled)
+    assert not torch.allclose(feat_no[:, d:], feat_gnn[:, d:])  # the attention half is what differs
+    # The context still reaches the noGNN head, through the max-pool over polylines.
     ref = without(batch).traj_a
     moved = replace(batch, a=replace(batch.a, lane_vectors=batch.a.lane_vectors * 3.0))
     assert not torch.allclose(without(moved).traj_a, ref)

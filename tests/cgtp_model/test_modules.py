@@ -184,3 +184,33 @@ def test_model_train_and_predict_shapes(batch: PairBatch) -> None:
     assert pred.traj_a.shape == pred.traj_b.shape == (6, 25, TINY_DIMS.t_fut, 2)
     assert (pred.score[:, :-1] >= pred.score[:, 1:]).all()
     assert sorted(pred.pair_index[0].tolist()) == list(range(25))
+
+
+@pytest.mark.unit
+def test_last_valid_candidate_of_a_short_lane_takes_the_last_valid_vector(batch: PairBatch) -> None:
+    # Lane 0 of sample 0 cut to m = 10 candidates: vectors 0..8 join them; vector 9 (10 -> 11) is masked.
+    m, g = 10, TINY_DIMS.goals_per_lane
+    a = batch.a
+    lane_valid = a.lane_vectors_valid.clone()
+    lane_valid[0, 0, m - 1 :] = False
+    lane_vectors = a.lane_vectors.masked_fill(~lane_valid[..., None], 0.0)
+    torch.manual_seed(0)
+    net, cgp = GoINet(F_A, F_L), CGPNet(96)
+    enc = net(a.agent_vectors, a.agent_vectors_valid, lane_vectors, lane_valid)
+    assert enc.goal_node_index[0, 0, : m - 1].tolist() == list(range(m - 1))  # candidate j -> vector j
+    assert int(enc.goal_node_index[0, 0, m - 1]) == m - 2  # the last valid candidate -> the vector ending at it
+    assert int(enc.goal_node_index[1, 0, m - 1]) == m - 1  # full lanes elsewhere keep j -> j
+    assert int(enc.goal_node_index[1, 0, g - 1]) == g - 2  # ... and the lane's last candidate -> the last vector
+    assert not enc.lane_node_feature[0, 0, m - 2].eq(0).all() and enc.lane_node_feature[0, 0, m - 1].eq(0).all()
+    head = cgp.a_seg
+    w, d, lin = head.input.weight, 96, torch.nn.functional.linear
+    expected = (lin(enc.lane_node_feature[0, 0, m - 2], w[:, :d]) + lin(enc.lane_feature[0, 0], w[:, d : 3 * d])
+                + lin(a.goal_xy[0, m - 1] / head.scale, w[:, 3 * d : 3 * d + 2], head.input.bias))
+    with torch.no_grad():
+        dense = head.candidate_term(enc, a.goal_xy)  # (N, K, hidden), the fast path
+        sparse = head.gathered_term(enc, a.goal_xy, torch.full((len(batch), 1), m - 1))  # the gather path
+    assert torch.allclose(dense[0, m - 1], expected.detach(), atol=1e-5)
+    assert torch.allclose(sparse[0, 0], expected.detach(), atol=1e-5)
+    assert torch.allclose(dense[:, m - 1], sparse[:, 0], atol=1e-5)
+    assert torch.allclose(dense[:, g + 3], head.gathered_term(enc, a.goal_xy, torch.full((len(batch), 1), g + 3))[:, 0],
+                          atol=1e-5)

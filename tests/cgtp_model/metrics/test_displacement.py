@@ -78,6 +78,11 @@ def test_min_ade_uses_the_same_kappa_for_both_agents() -> None:
     assert joint.best_ade_index[0] == 1
     np.testing.assert_allclose(marginal.min_ade_m[0], [0.0, 0.0])
     assert marginal.pooled_min_ade_m == 0.0
+    # The same holds for minFDE (one step: the final error is the error): the marginal form (mean of each
+    # agent's own minimum over kappa) would give 0.
+    assert joint.min_fde_m[0] == pytest.approx(1.5) and joint.mean_min_fde_m == pytest.approx(1.5)
+    assert joint.best_fde_index[0] == 1
+    np.testing.assert_allclose(marginal.min_fde_m[0], [0.0, 0.0])
 
 
 @pytest.mark.unit
