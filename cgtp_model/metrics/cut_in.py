@@ -101,6 +101,35 @@ def _snap(
     )
 
 
+def _move_onto_path(
+    end: NDArrayF64,
+    pos: EndpointLanePosition,
+    other: EndpointLanePosition,
+    goals: NDArrayF64,
+    allowed: NDArrayBool,
+    seg: NDArrayI64,
+    path_of: NDArrayI64,
+    goals_per_lane: int,
+    spacing_m: float,
+    max_distance_m: float,
+) -> EndpointLanePosition:
+    """``pos`` re-snapped among the candidates of ``other``'s path on ``pos``'s own segment, where that
+    path holds the segment (both endpoints then lie on one path); unchanged elsewhere."""
+    differ = (pos.lane_segment_id >= 0) & (other.lane_segment_id >= 0) & (pos.lane_path_index != other.lane_path_index)
+    if not np.any(differ):
+        return pos
+    target = (path_of[None, :] == other.lane_path_index[:, None]) & (seg == pos.lane_segment_id[:, None])
+    again = _snap(end, goals, allowed & target, seg, goals_per_lane, spacing_m, max_distance_m)
+    use = differ & (again.lane_segment_id >= 0)
+    return EndpointLanePosition(
+        lane_segment_id=np.where(use, again.lane_segment_id, pos.lane_segment_id),
+        lane_path_index=np.where(use, again.lane_path_index, pos.lane_path_index),
+        along_index=np.where(use, again.along_index, pos.along_index),
+        along_lane_m=np.where(use, again.along_lane_m, pos.along_lane_m),
+        distance_m=np.where(use, again.distance_m, pos.distance_m),
+    )
+
+
 def endpoint_lane_positions(
     endpoint_a_xy: Any,
     endpoint_b_xy: Any,
@@ -113,9 +142,12 @@ def endpoint_lane_positions(
 ) -> tuple[EndpointLanePosition, EndpointLanePosition]:
     """Lane segment and along-lane position of A's and B's predicted endpoints, on A's goal candidates.
 
-    Both endpoints are snapped to the nearest valid candidate within ``max_distance_m``. When they land
-    on the same lane segment through different lane paths (paths can share segments), B is snapped again
-    among the candidates of A's path on that segment, so both positions are measured along one path.
+    Both endpoints are snapped to the nearest valid candidate within ``max_distance_m``. Lane paths
+    can share segments (the trunk before a fork, a merge), and a tie between copies of one candidate
+    goes to the lowest path index. So when the two land on different paths, B is snapped again among
+    the candidates of A's path on B's segment where A's path holds it; otherwise A is snapped again
+    among the candidates of B's path on A's segment where B's path holds it (A on the trunk of a
+    fork whose branch B took). Both positions are then measured along one path.
     Candidates whose lane-segment id is negative are never used.
 
     Args:
@@ -142,23 +174,14 @@ def endpoint_lane_positions(
     pos_a = _snap(ea, goals, allowed, seg, goals_per_lane, goal_spacing_m, max_distance_m)
     pos_b = _snap(eb, goals, allowed, seg, goals_per_lane, goal_spacing_m, max_distance_m)
 
-    redo = (
-        (pos_a.lane_segment_id >= 0)
-        & (pos_a.lane_segment_id == pos_b.lane_segment_id)
-        & (pos_a.lane_path_index != pos_b.lane_path_index)
-    )
-    if np.any(redo):
-        path_of = np.arange(kc) // goals_per_lane
-        on_a_path = (path_of[None, :] == pos_a.lane_path_index[:, None]) & (seg == pos_a.lane_segment_id[:, None])
-        again = _snap(eb, goals, allowed & on_a_path, seg, goals_per_lane, goal_spacing_m, max_distance_m)
-        use = redo & (again.lane_segment_id >= 0)
-        pos_b = EndpointLanePosition(
-            lane_segment_id=np.where(use, again.lane_segment_id, pos_b.lane_segment_id),
-            lane_path_index=np.where(use, again.lane_path_index, pos_b.lane_path_index),
-            along_index=np.where(use, again.along_index, pos_b.along_index),
-            along_lane_m=np.where(use, again.along_lane_m, pos_b.along_lane_m),
-            distance_m=np.where(use, again.distance_m, pos_b.distance_m),
-        )
+    # Paths share segments (a fork's trunk, a merge): measure both endpoints along one path. B's segment
+    # on A's path -> B is re-read on A's path; else A's segment on B's path (A on the trunk before the
+    # fork that B took: argmin put A on the lowest path index) -> A is re-read on B's path.
+    path_of = np.arange(kc) // goals_per_lane
+    pos_b = _move_onto_path(eb, pos_b, pos_a, goals, allowed, seg, path_of, goals_per_lane, goal_spacing_m,
+                            max_distance_m)
+    pos_a = _move_onto_path(ea, pos_a, pos_b, goals, allowed, seg, path_of, goals_per_lane, goal_spacing_m,
+                            max_distance_m)
     return pos_a, pos_b
 
 

@@ -60,6 +60,43 @@ def test_shared_segment_is_compared_along_one_path() -> None:
     assert pos_b.along_lane_m[0] == pytest.approx(45.0)
 
 
+def _fork_candidates() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A's candidates at a fork: both paths share trunk segment 10 for the first 25 m (y = 0..24.5 at
+    x = 0); path 0 then goes straight on (segment 11), path 1 bears right (segment 12, x grows 0.3 m per m)."""
+    j = np.arange(G) * SPACING
+    xy = np.zeros((2 * G, 2))
+    xy[:G, 1] = j
+    after = np.maximum(j - 25.0, 0.0)
+    xy[G:, 0] = 0.3 * after
+    xy[G:, 1] = np.minimum(j, 25.0) + after / np.hypot(1.0, 0.3) * 1.0
+    trunk = j < 25.0
+    seg = np.concatenate([np.where(trunk, 10, 11), np.where(trunk, 10, 12)]).astype(np.int64)
+    return xy[None], np.ones((1, 2 * G), dtype=bool), seg[None]
+
+
+@pytest.mark.unit
+def test_fork_trunk_endpoint_is_read_on_the_path_of_the_other_agent() -> None:
+    xy, valid, seg = _fork_candidates()
+    # A on the trunk (the argmin ties between the two copies of its candidate and picks path 0),
+    # B past the fork on path 1's branch, ahead of A: the cut-in must be measured along path 1.
+    end_a = np.array([[0.0, 20.0]])
+    end_b = xy[:, G + 100]  # path 1, candidate 100 (50 m along the path)
+    pos_a, pos_b = endpoint_lane_positions(end_a, end_b, xy, valid, seg)
+    assert pos_b.lane_path_index[0] == 1 and pos_b.lane_segment_id[0] == 12
+    assert pos_a.lane_path_index[0] == 1 and pos_a.lane_segment_id[0] == 10  # not path 0
+    assert pos_a.along_lane_m[0] == pytest.approx(20.0) and pos_b.along_lane_m[0] == pytest.approx(50.0)
+    res = cut_in_rate(np.array([False]), pos_a.lane_path_index, pos_b.lane_path_index, pos_a.along_lane_m,
+                      pos_b.along_lane_m)
+    assert res.cut_in_rate == 1.0
+    # The other way round (B on the trunk, A past the fork on path 1): B is read on A's path, behind A.
+    pos_a, pos_b = endpoint_lane_positions(end_b, end_a, xy, valid, seg)
+    assert pos_a.lane_path_index[0] == pos_b.lane_path_index[0] == 1
+    assert pos_b.along_lane_m[0] == pytest.approx(20.0)
+    # Different branches (A on path 0's, B on path 1's) stay on different paths.
+    pos_a, pos_b = endpoint_lane_positions(xy[:, 80], end_b, xy, valid, seg)
+    assert (pos_a.lane_path_index[0], pos_b.lane_path_index[0]) == (0, 1)
+
+
 @pytest.mark.unit
 def test_no_eligible_sample_gives_nan() -> None:
     res = cut_in_rate(np.array([True]), np.array([1]), np.array([1]), np.array([0.0]), np.array([1.0]))
