@@ -1,9 +1,11 @@
 """Inference over a store: predicted pairs, NMS, predictions Parquet and ``metrics.json``.
 
-- :func:`nms_pairs`: TNT-style non-maximum suppression on pair endpoints. Pairs are visited in score
+- :func:`nms_pairs` (:func:`nms_order`): TNT-style non-maximum suppression on pair endpoints. Pairs are visited in score
   order; a pair is skipped when *both* its A endpoint and its B endpoint lie within
   ``nms_threshold_m`` of those of a pair already taken (distances in each agent's own frame). If
   fewer than ``num_pairs`` survive, the best skipped pairs fill the remaining slots, in score order.
+- :func:`select_pairs` / :func:`metrics_by_k`: the same NMS on accumulated arrays, so one run at
+  K = 25 also gives the metrics at K = 1 (the top pair) and 6 (``metrics.json`` ``"by_k"``).
 - :func:`evaluate`: runs a predictor (a trained :class:`~cgtp_model.model.CGTPModel` or the
   constant-velocity baseline) over a store and computes the metrics of SPEC section 5 with the
   functions of :mod:`cgtp_model.metrics` (joint minADE/minFDE/MR at 2 m, OR of the top pair, CR
@@ -50,24 +52,38 @@ class Predictor(Protocol):
     def predict(self, batch: PairBatch) -> PairPrediction: ...
 
 
-def nms_pairs(pred: PairPrediction, num_pairs: int, threshold_m: float) -> PairPrediction:
-    """Keep ``num_pairs`` pairs of ``pred`` (sorted by score) by NMS on endpoints (module docstring)."""
-    n, m = pred.score.shape
-    if num_pairs >= m:
-        return pred
-    end_a, end_b = pred.traj_a[:, :, -1], pred.traj_b[:, :, -1]  # (B, M, 2)
+def nms_order(end_a: torch.Tensor, end_b: torch.Tensor, valid: torch.Tensor, num_pairs: int,
+              threshold_m: float) -> torch.Tensor:
+    """Slots of the pairs NMS keeps, best first (module docstring), for pairs already in score order.
+
+    Args:
+        end_a, end_b: (B, M, 2) the pairs' endpoints, each agent's own frame, metres.
+        valid: (B, M) bool. num_pairs: pairs to keep (<= M). threshold_m: metres.
+
+    Returns:
+        (B, num_pairs) int64 slots into M: the kept pairs in score order, then the best skipped ones.
+    """
+    n, m = valid.shape
     close = (torch.cdist(end_a, end_a) < threshold_m) & (torch.cdist(end_b, end_b) < threshold_m)
-    taken = torch.zeros(n, m, dtype=torch.bool, device=pred.score.device)
-    count = torch.zeros(n, dtype=torch.int64, device=pred.score.device)
+    taken = torch.zeros(n, m, dtype=torch.bool, device=valid.device)
+    count = torch.zeros(n, dtype=torch.int64, device=valid.device)
     for j in range(m):  # over pair slots, vectorised over the batch
         suppressed = (close[:, j] & taken).any(dim=1)
-        accept = ~suppressed & pred.valid[:, j] & (count < num_pairs)
+        accept = ~suppressed & valid[:, j] & (count < num_pairs)
         taken[:, j] = accept
         count += accept.to(torch.int64)
     # Rank: taken pairs first (score order), then the skipped ones (score order).
     slot = torch.arange(m, device=taken.device).expand(n, m)
     rank = torch.where(taken, slot, slot + m)
-    order = rank.argsort(dim=1)[:, :num_pairs]
+    return rank.argsort(dim=1)[:, :num_pairs]
+
+
+def nms_pairs(pred: PairPrediction, num_pairs: int, threshold_m: float) -> PairPrediction:
+    """Keep ``num_pairs`` pairs of ``pred`` (sorted by score) by NMS on endpoints (module docstring)."""
+    n, m = pred.score.shape
+    if num_pairs >= m:
+        return pred
+    order = nms_order(pred.traj_a[:, :, -1], pred.traj_b[:, :, -1], pred.valid, num_pairs, threshold_m)
 
     def take(x: torch.Tensor) -> torch.Tensor:
         return torch.gather(x, 1, order.view(n, num_pairs, *([1] * (x.dim() - 2))).expand(-1, -1, *x.shape[2:]))
@@ -75,6 +91,52 @@ def nms_pairs(pred: PairPrediction, num_pairs: int, threshold_m: float) -> PairP
     return PairPrediction(goal_a=take(pred.goal_a), goal_b=take(pred.goal_b), traj_a=take(pred.traj_a),
                           traj_b=take(pred.traj_b), score=take(pred.score), pair_index=take(pred.pair_index),
                           valid=take(pred.valid))
+
+
+PAIR_ARRAYS: Final = ("score", "pair_index", "valid", "traj_a", "traj_b", "goal_a", "goal_b", "traj_a_world",
+                      "traj_b_world")
+"""Arrays of :class:`PredictionAccumulator` with one entry per pair (axis 1); the others are per sample."""
+EVAL_KS: Final = (1, 6, 25)
+"""The K of the results table: the top pair, 6 after NMS, all 25."""
+
+
+def select_pairs(arrays: dict[str, np.ndarray], num_pairs: int, threshold_m: float) -> dict[str, np.ndarray]:
+    """The accumulated arrays reduced to ``num_pairs`` pairs per sample, exactly as ``cgtp-eval --k`` would
+    have kept them (:func:`nms_pairs` on the same score-sorted pairs; ``num_pairs = 1`` is the top pair).
+
+    Args:
+        arrays: :meth:`PredictionAccumulator.arrays` of a run with M pairs. num_pairs: <= M keeps that many.
+        threshold_m: NMS distance, metres.
+    """
+    m = arrays["score"].shape[1]
+    if num_pairs >= m:
+        return arrays
+    end_a = torch.from_numpy(np.ascontiguousarray(arrays["traj_a"][:, :, -1]))
+    end_b = torch.from_numpy(np.ascontiguousarray(arrays["traj_b"][:, :, -1]))
+    order = nms_order(end_a, end_b, torch.from_numpy(arrays["valid"].astype(bool)), num_pairs, threshold_m).numpy()
+    out = dict(arrays)
+    for key in PAIR_ARRAYS:
+        value = arrays[key]
+        out[key] = np.take_along_axis(value, order.reshape(*order.shape, *([1] * (value.ndim - 2))), axis=1)
+    return out
+
+
+def metrics_by_k(arrays: dict[str, np.ndarray], threshold_m: float, ks: tuple[int, ...] = EVAL_KS,
+                 miss_threshold_m: float = 2.0) -> dict[str, dict[str, Any]]:
+    """Joint, marginal, OR and CR metrics at each K of ``ks`` (at most the M pairs predicted) from one run.
+
+    Returns:
+        ``{"1": {...}, "6": {...}, "25": {...}}``, each with ``num_pairs``, ``joint``, ``marginal``, ``OR``,
+        ``CR`` as in :func:`compute_metrics`; OR and CR are of the top pair, which every K keeps.
+    """
+    out: dict[str, dict[str, Any]] = {}
+    m = arrays["score"].shape[1]
+    for k in ks:
+        metrics = compute_metrics(select_pairs(arrays, k, threshold_m), miss_threshold_m)
+        out[str(k)] = {key: metrics[key] for key in ("num_pairs", "joint", "marginal", "OR", "CR") if key in metrics}
+        if k >= m:
+            break
+    return out
 
 
 def predict_batch(predictor: Predictor, batch: PairBatch, config: InferConfig) -> PairPrediction:
@@ -102,6 +164,7 @@ class PredictionAccumulator:
         self.sample_ids.extend(batch.sample_id)
         self._add("score", pred.score.float())
         self._add("pair_index", pred.pair_index)
+        self._add("valid", pred.valid)
         self._add("traj_a", pred.traj_a.float())
         self._add("traj_b", pred.traj_b.float())
         self._add("goal_a", pred.goal_a.float())
@@ -396,6 +459,7 @@ def evaluate(predictor: Predictor, store: Path | str, config: InferConfig, devic
     elapsed = time.perf_counter() - start
     arrays = acc.arrays()
     metrics = compute_metrics(arrays, dataset=acc.dataset)
+    metrics["by_k"] = metrics_by_k(arrays, config.nms_threshold_m)
     metrics.update(extra or {})
     metrics["store"] = str(store)
     metrics["nms_threshold_m"] = config.nms_threshold_m

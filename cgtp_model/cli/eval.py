@@ -43,8 +43,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--model", choices=EVAL_MODELS, default="checkpoint",
                    help="'checkpoint' evaluates --checkpoint (any model of cgtp-train); 'constant-velocity' "
                         "the baseline")
-    p.add_argument("--k", type=int, choices=(25, 6), default=None,
-                   help="pairs per sample: all 25, or 6 after NMS (default: 6 on a Waymo store, else 25)")
+    p.add_argument("--k", type=int, choices=(25, 6, 1), default=None,
+                   help="pairs per sample: all 25, 6 after NMS, or the top pair (default: 6 on a Waymo store, else "
+                        "25); metrics.json 'by_k' also holds the metrics at every smaller K of 1, 6, 25 from the "
+                        "same predictions")
     p.add_argument("--nms-threshold", type=float, default=None,
                    help="NMS distance on pair endpoints, metres (default: the checkpoint's config, 2.0)")
     p.add_argument("--batch-size", type=int, default=64, help="samples per inference batch")
@@ -96,6 +98,9 @@ def main(argv: list[str] | None = None) -> int:
     for key in ("joint", "OR", "CR"):
         if key in m:
             print(f"  {key}: {json.dumps(m[key])}")
+    for k, entry in m.get("by_k", {}).items():
+        j = entry.get("joint", {})
+        print(f"  K = {k}: minADE {j.get('minADE')}, minFDE {j.get('minFDE')}, MR {j.get('MR')}")
     if "waymo" in m:
         w = m["waymo"]
         shown = {k: w[k]["mean"] for k in w if isinstance(w[k], dict) and "mean" in w[k]}
