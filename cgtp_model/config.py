@@ -23,6 +23,8 @@ from cgtp_data.errors import ConfigError
 
 PIPELINES_DIR: Final = Path(__file__).resolve().parent.parent / "pipelines"
 DEFAULT_TRAIN_CONFIG: Final = PIPELINES_DIR / "train_cgtp.toml"
+BEST_METRICS: Final = ("val_minFDE6", "val_MR6", "val_minFDE", "val_MR", "val_loss")
+"""Validation values ``[train] best_metric`` may select ``best.pt`` by (lower is better)."""
 
 
 @unique
@@ -106,6 +108,9 @@ class LossConfig:
         joint_grad_to_marginal: L_joint^g's gradient reaches A's marginal scores pi(A) (the paper's
             loss, True) or only B's conditional scores (False). Its target pair is chosen among A's
             *current* top 5, so early in training it rewards the least wrong of A's wrong goals.
+        joint_warmup_steps: L_joint^g is left out (not computed, weight 0) for the first N optimiser
+            steps of a run, so that L_A^g and L_B|A^g first give A's marginal goals that a target pair
+            can be chosen from (0: on from the first step, as in the paper).
     """
 
     goal_a: bool = True
@@ -119,12 +124,15 @@ class LossConfig:
     num_positives: int = 5
     goal_bce_norm: str = "positives"
     joint_grad_to_marginal: bool = True
+    joint_warmup_steps: int = 0
 
     def validate(self) -> None:
         if not (self.goal_a or self.goal_b or self.joint or self.traj):
             raise ConfigError("[loss] every term is switched off; nothing would be trained")
         if self.num_positives < 1:
             raise ConfigError(f"[loss] num_positives must be >= 1, got {self.num_positives}")
+        if self.joint_warmup_steps < 0:
+            raise ConfigError(f"[loss] joint_warmup_steps must be >= 0, got {self.joint_warmup_steps}")
         if self.goal_bce_norm not in ("positives", "candidates"):
             raise ConfigError(f"[loss] goal_bce_norm must be 'positives' or 'candidates', got {self.goal_bce_norm!r}")
 
@@ -147,7 +155,10 @@ class TrainConfig:
         compile: ``torch.compile`` the model on CUDA (ignored on CPU).
         save_every_steps: also checkpoint every N optimiser steps (0 = at epoch ends only).
         deterministic: ``torch.use_deterministic_algorithms(True)`` (CPU runs are deterministic anyway).
-        val_every_epochs: run validation (losses and joint metrics at K = 25) every N epochs.
+        val_every_epochs: run validation (losses and joint metrics at K = 25 and 6) every N epochs.
+        best_metric: the validation value ``checkpoints/best.pt`` minimises, from real inference:
+            ``val_minFDE6`` / ``val_MR6`` (joint, the 6 pairs after NMS), ``val_minFDE`` / ``val_MR``
+            (all 25 pairs), or ``val_loss`` (the teacher-forced loss).
     """
 
     epochs: int = 200
@@ -165,6 +176,7 @@ class TrainConfig:
     save_every_steps: int = 0
     deterministic: bool = True
     val_every_epochs: int = 1
+    best_metric: str = "val_minFDE6"
 
     def validate(self) -> None:
         if self.epochs < 1 or self.batch_size < 1:
@@ -173,6 +185,8 @@ class TrainConfig:
             raise ConfigError("[train] need lr > 0, lr_step_epochs >= 1 and 0 < lr_gamma <= 1")
         if self.val_every_epochs < 1:
             raise ConfigError("[train] val_every_epochs must be >= 1")
+        if self.best_metric not in BEST_METRICS:
+            raise ConfigError(f"[train] best_metric must be one of {list(BEST_METRICS)}, got {self.best_metric!r}")
         if self.num_workers < 0 or self.shuffle_buffer < 0 or self.save_every_steps < 0:
             raise ConfigError("[train] num_workers, shuffle_buffer and save_every_steps must be >= 0")
 

@@ -9,9 +9,10 @@ Training queries (decision, see docs/model.md):
 - L_B^g is teacher-forced: B's conditional distribution and offsets are evaluated with A's *true*
   endpoint as the query. The paper averages L_B^g over the 𝒦 queries, all of which are A's true
   endpoint under teacher forcing, so one evaluation is the same average.
-- L_joint^g needs the 25 pair scores as at inference: A's top 𝒦 predicted goals (candidate + offset,
-  detached) are the queries, B's top 𝒦 under each give the pairs, scored pi(B|A) pi(A); gradients
-  reach both seg heads through the scores. Computed only when the joint loss is on.
+- L_joint^g needs the 25 pair scores as at inference: A's 𝒦 predicted goals (selected as at inference,
+  NMS by default; candidate + offset, detached) are the queries, B's 𝒦 goals under each give the pairs,
+  scored pi(B|A) pi(A); gradients reach both seg heads through the scores. Computed only when the joint
+  loss is on and ``optimizer_steps`` has reached ``[loss] joint_warmup_steps``.
 """
 
 from __future__ import annotations
@@ -53,6 +54,9 @@ class CGTPModel(nn.Module):
                              config.position_scale_m, config.goal_uses_history, selection)
         self.gtfnet = GTFNet(self.goinet.history_features, config.gru_hidden, config.gru_layers,
                              config.position_scale_m, interactive)
+        self.optimizer_steps = 0
+        """Optimiser steps taken so far (set by the training loop); L_joint^g waits for
+        ``loss.joint_warmup_steps`` of them."""
 
     @property
     def conditional(self) -> bool:
@@ -94,7 +98,7 @@ class CGTPModel(nn.Module):
             off_b = cgp.offsets(cgp.b_reg, enc_b, b.goal_xy, pos_b)
 
         joint, joint_target = None, None
-        if cgp.conditional and self.loss_config.joint:
+        if cgp.conditional and self.loss_config.joint and self.optimizer_steps >= self.loss_config.joint_warmup_steps:
             joint, joint_target = self._joint_scores(enc_a, enc_b, a, b, lp_a, end_a, end_b, a_to_b)
 
         other_for_a = previous_other_positions(b.future_xy, b.future_valid, b_to_a)

@@ -8,7 +8,8 @@ Run directory layout::
                              run never duplicates or loses rows)
       tensorboard/           event files (when tensorboard is installed)
       checkpoints/last.pt    latest state (epoch end, or every ``save_every_steps`` steps)
-      checkpoints/best.pt    lowest validation loss (with --val-shards)
+      checkpoints/best.pt    best validation value of ``[train] best_metric`` (with --val-shards; by
+                             default joint minFDE of the 6 pairs after NMS, from real inference)
 
 A checkpoint holds only tensors and primitives (``torch.load(..., weights_only=True)`` opens it):
 model, optimiser and scheduler state, the epoch and the step inside it, every RNG state, the full
@@ -43,11 +44,12 @@ import torch
 from torch import nn
 from tqdm import tqdm
 
-from cgtp_data.errors import ConfigMismatchError, StoreError
+from cgtp_data.errors import ConfigError, ConfigMismatchError, StoreError
 from cgtp_model.config import RunConfig
 from cgtp_model.data import PairBatch, StoreDataset, make_loader
-from cgtp_model.infer import compute_metrics, run_inference
+from cgtp_model.infer import metrics_by_k, run_inference
 from cgtp_model.losses import LossTerms, compute_losses
+from cgtp_model.model import CGTPModel
 from cgtp_model.registry import TrainableModel, build_model
 
 logger = logging.getLogger(__name__)
@@ -66,6 +68,12 @@ class TrainRequest:
         out_dir: run directory. config: the whole run config.
         device: "cpu", "cuda" or "cuda:N". resume: continue from ``out_dir/checkpoints/last.pt``.
         max_steps: stop (with a checkpoint) after this many optimiser steps in this process (tests).
+        max_minutes: training budget of the whole run (resumes included), in minutes of ``budget_clock``;
+            when it is spent the run stops before the next step, checkpoints (resumable), and with
+            ``val_shards`` validates the final weights (a history row with ``"stop": "budget"``; best.pt
+            if they are the best). Validation time is not counted.
+        budget_clock: ``"cpu"``: CPU time of this process (all its threads; fair on a shared machine),
+            ``"wall"``: elapsed time.
         limit_units: read at most this many row groups per epoch (smoke runs).
         progress: show tqdm bars.
     """
@@ -77,6 +85,8 @@ class TrainRequest:
     device: str = "cpu"
     resume: bool = False
     max_steps: int | None = None
+    max_minutes: float | None = None
+    budget_clock: str = "cpu"
     limit_units: int | None = None
     progress: bool = True
 
@@ -93,6 +103,8 @@ class TrainSummary:
     last_metrics: dict[str, Any]
     checkpoint: Path
     stopped_early: bool
+    stop_reason: str = ""
+    budget_used_s: float = 0.0
 
 
 def checkpoint_dir(out_dir: Path) -> Path:
@@ -251,7 +263,8 @@ def _tensorboard(out_dir: Path) -> Any:
 
 def validate(model: TrainableModel, store: Path, config: RunConfig, device: torch.device,
              limit_units: int | None = None, progress: bool = False) -> dict[str, float]:
-    """Validation losses (teacher-forced) and joint metrics at K = 25 on ``store``."""
+    """Validation losses (teacher-forced) and, from real inference, joint metrics at K = 25 (``val_minADE``,
+    ``val_minFDE``, ``val_MR``) and at K = 6 after NMS (``val_minADE6``, ...) on ``store``."""
     model.eval()
     meter = _Meter()
     dataset = StoreDataset(store, config.infer.batch_size, shuffle=False, rank=0, world_size=1, limit=limit_units,
@@ -265,12 +278,57 @@ def validate(model: TrainableModel, store: Path, config: RunConfig, device: torc
     row: dict[str, float] = meter.means("val_")
     infer = dataclasses.replace(config.infer, num_pairs=25, amp=config.infer.amp or config.train.amp)
     acc = run_inference(model, store, infer, device, limit_units=limit_units, progress=progress)
-    metrics = compute_metrics(acc.arrays())
-    if "joint" in metrics:
-        row.update({"val_minADE": metrics["joint"]["minADE"], "val_minFDE": metrics["joint"]["minFDE"],
-                    "val_MR": metrics["joint"]["MR"]})
+    by_k = metrics_by_k(acc.arrays(), infer.nms_threshold_m, ks=(6, 25))
+    for k, suffix in (("25", ""), ("6", "6")):
+        joint = by_k.get(k, by_k.get("25", {})).get("joint")  # a model with fewer pairs: its own K
+        if joint:
+            row.update({f"val_minADE{suffix}": joint["minADE"], f"val_minFDE{suffix}": joint["minFDE"],
+                        f"val_MR{suffix}": joint["MR"]})
     model.train()
     return row
+
+
+class _Budget:
+    """Training time spent by a run on ``clock`` ("cpu": this process's CPU time, "wall"), resumes included."""
+
+    def __init__(self, limit_minutes: float | None, clock: str, used_s: float) -> None:
+        if clock not in ("cpu", "wall"):
+            raise ConfigError(f"budget clock must be 'cpu' or 'wall', got {clock!r}")
+        self.limit_s = None if limit_minutes is None else 60.0 * limit_minutes
+        self._now = time.process_time if clock == "cpu" else time.perf_counter
+        self._base = used_s
+        self._start = self._now()
+        self._excluded = 0.0
+
+    def used_s(self) -> float:
+        return self._base + self._now() - self._start - self._excluded
+
+    @contextlib.contextmanager
+    def excluded(self) -> Iterator[None]:
+        """Time inside the block (validation) does not count."""
+        t = self._now()
+        try:
+            yield
+        finally:
+            self._excluded += self._now() - t
+
+    def spent(self, dist: DistContext, device: torch.device) -> bool:
+        if self.limit_s is None:
+            return False
+        flag = self.used_s() >= self.limit_s
+        if dist.world_size > 1:  # every rank stops at the same step
+            t = torch.tensor([float(flag)], device=device)
+            torch.distributed.all_reduce(t, op=torch.distributed.ReduceOp.MAX)
+            flag = bool(t.item())
+        return flag
+
+
+def _selection_value(row: dict[str, Any], metric: str) -> float | None:
+    """``row[metric]`` as a float, None where validation did not produce it (NaN or missing)."""
+    value = row.get(metric)
+    if value is None or not math.isfinite(float(value)):
+        return None
+    return float(value)
 
 
 def _batches(loader: torch.utils.data.DataLoader, skip: int) -> Iterator[tuple[int, PairBatch]]:
@@ -315,6 +373,7 @@ def _train(request: TrainRequest) -> TrainSummary:
     epoch, step_in_epoch, global_step = 0, 0, 0
     history: list[dict[str, Any]] = []
     best_val = math.inf
+    budget_used_s = 0.0
     resumed_meter: tuple[dict[str, float], int] | None = None
     if request.resume:
         if ckpt_path.is_file():
@@ -333,6 +392,7 @@ def _train(request: TrainRequest) -> TrainSummary:
             epoch, step_in_epoch, global_step = state["epoch"], state["step_in_epoch"], state["global_step"]
             history = list(state["history"])
             best_val = float(state.get("best_val", math.inf))
+            budget_used_s = float(state.get("budget_used_s", 0.0))
             resumed_meter = (dict(state["meter_sums"]), int(state["meter_count"]))
             _set_rng_state(state["rng"])
             logger.info("resumed %s at epoch %d step %d", ckpt_path, epoch, step_in_epoch)
@@ -363,11 +423,13 @@ def _train(request: TrainRequest) -> TrainSummary:
             "model": model.state_dict(), "optimizer": optimizer.state_dict(), "scheduler": scheduler.state_dict(),
             "epoch": ep, "step_in_epoch": step, "global_step": global_step, "rng": _rng_state(),
             "config": config.to_dict(), "config_hash": config.config_hash(), "store": store_id,
-            "history": history, "best_val": best_val,
+            "history": history, "best_val": best_val, "budget_used_s": budget.used_s(),
             "meter_sums": dict(meter.sums) if step > 0 else {}, "meter_count": meter.count if step > 0 else 0,
         }
 
     run_start = time.perf_counter()
+    budget = _Budget(request.max_minutes, request.budget_clock, budget_used_s)
+    stop_reason = ""
     samples_this_run = 0
     steps_this_run = 0
     stopped = False
@@ -391,6 +453,11 @@ def _train(request: TrainRequest) -> TrainSummary:
                    unit="batch", disable=not (request.progress and dist.is_main))
         with join:
             for i, batch in _batches(loader, step_in_epoch):
+                if budget.spent(dist, device):
+                    stopped, stop_reason = True, "budget"
+                    break
+                if isinstance(model, CGTPModel):
+                    model.optimizer_steps = global_step  # L_joint^g's warm-up
                 batch = batch.to(device, non_blocking=True)
                 with _autocast(device, tc.amp):
                     out = train_model(batch)
@@ -410,12 +477,28 @@ def _train(request: TrainRequest) -> TrainSummary:
                 if dist.is_main and tc.save_every_steps and global_step % tc.save_every_steps == 0:
                     save_checkpoint(ckpt_path, state_dict(epoch, step_in_epoch))
                 if request.max_steps is not None and steps_this_run >= request.max_steps:
-                    stopped = True
+                    stopped, stop_reason = True, "max_steps"
                     break
         bar.close()
         if stopped:
             if dist.is_main:
+                is_best = False
+                if stop_reason == "budget" and request.val_shards is not None:
+                    stop_row: dict[str, Any] = {"epoch": epoch + step_in_epoch / max(total_steps, 1),
+                                                "stop": "budget", "budget_used_s": budget.used_s(),
+                                                **meter.means("train_")}
+                    with budget.excluded():
+                        stop_row.update(validate(model, request.val_shards, config, device, request.limit_units))
+                    stop_value = _selection_value(stop_row, tc.best_metric)
+                    if stop_value is not None and stop_value < best_val:
+                        best_val, is_best = stop_value, True
+                    history.append(stop_row)
+                    _write_csv(out_dir / "metrics.csv", history)
+                    logger.info("budget spent (%.0f s on the %s clock): %s", budget.used_s(), request.budget_clock,
+                                {k: round(v, 4) if isinstance(v, float) else v for k, v in stop_row.items()})
                 save_checkpoint(ckpt_path, state_dict(epoch, step_in_epoch))
+                if is_best:
+                    save_checkpoint(checkpoint_dir(out_dir) / "best.pt", state_dict(epoch, step_in_epoch))
             break
         seconds = time.perf_counter() - epoch_start
         row: dict[str, Any] = {"epoch": epoch + 1, "lr": optimizer.param_groups[0]["lr"], **meter.means("train_"),
@@ -427,9 +510,11 @@ def _train(request: TrainRequest) -> TrainSummary:
         is_best = False
         if request.val_shards is not None and dist.is_main and (epoch % tc.val_every_epochs == 0
                                                                 or epoch == tc.epochs):
-            row.update(validate(model, request.val_shards, config, device, request.limit_units))
-            if row["val_loss"] < best_val:
-                best_val, is_best = row["val_loss"], True
+            with budget.excluded():
+                row.update(validate(model, request.val_shards, config, device, request.limit_units))
+            value = _selection_value(row, tc.best_metric)
+            if value is not None and value < best_val:
+                best_val, is_best = value, True
         history.append(row)
         if dist.is_main:
             save_checkpoint(ckpt_path, state_dict(epoch, 0))
@@ -449,4 +534,5 @@ def _train(request: TrainRequest) -> TrainSummary:
     seconds = time.perf_counter() - run_start
     return TrainSummary(epochs_done=epoch, global_step=global_step, samples=samples_this_run, seconds=seconds,
                         samples_per_s=samples_this_run / max(seconds, 1e-9),
-                        last_metrics=history[-1] if history else {}, checkpoint=ckpt_path, stopped_early=stopped)
+                        last_metrics=history[-1] if history else {}, checkpoint=ckpt_path, stopped_early=stopped,
+                        stop_reason=stop_reason, budget_used_s=budget.used_s())

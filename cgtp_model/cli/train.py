@@ -69,6 +69,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--save-every-steps", type=int, default=None,
                    help="also checkpoint every N steps (default: config; 0 = epoch ends only)")
     p.add_argument("--max-steps", type=_positive, default=None, help="stop after N steps in this process")
+    p.add_argument("--max-minutes", type=float, default=None,
+                   help="training budget of the whole run (resumes included): stop cleanly with a resumable "
+                        "checkpoint once spent, validating the final weights (with --val-shards); validation "
+                        "time is not counted")
+    p.add_argument("--budget-clock", choices=("cpu", "wall"), default="cpu",
+                   help="clock of --max-minutes: this process's CPU time (all its threads) or elapsed time")
     p.add_argument("--limit-row-groups", type=_positive, default=None,
                    help="read at most N row groups per epoch (smoke runs)")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
@@ -96,6 +102,7 @@ def main(argv: list[str] | None = None) -> int:
         config = config.replace(model_name=model_name, train=dataclasses.replace(config.train, **train_over))
         summary = train(TrainRequest(shards=shards, val_shards=args.val_shards, out_dir=out, config=config,
                                      device=args.device, resume=args.resume, max_steps=args.max_steps,
+                                     max_minutes=args.max_minutes, budget_clock=args.budget_clock,
                                      limit_units=args.limit_row_groups, progress=not args.no_progress))
     except (CgtpError, RuntimeError, OSError) as exc:
         sys.stderr.write(f"cgtp-train: error: {exc}\n")
@@ -105,7 +112,9 @@ def main(argv: list[str] | None = None) -> int:
     last = summary.last_metrics
     print(f"cgtp-train: {model_name} on {shards}")
     print(f"  epochs done {summary.epochs_done}/{config.train.epochs}, steps {summary.global_step}"
-          f"{' (stopped by --max-steps)' if summary.stopped_early else ''}")
+          f"{f' (stopped: {summary.stop_reason})' if summary.stopped_early else ''}")
+    if args.max_minutes is not None:
+        print(f"  budget: {summary.budget_used_s / 60:.2f} of {args.max_minutes:g} min ({args.budget_clock} clock)")
     print(f"  {summary.samples} samples in {summary.seconds:.1f} s = {summary.samples_per_s:.1f} samples/s")
     if last:
         shown = {k: round(v, 4) for k, v in last.items() if isinstance(v, float) and ("loss" in k or "min" in k
