@@ -42,8 +42,9 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="cgtp-train",
         description="Train CGTP or a baseline (TNT, LSTM-ED, VectorNet(noGNN), VectorNet) on a feature store. "
-                    "Defaults are the paper's: Adam, lr 5e-3 "
-                    "halved every 30 epochs, batch 64. With no --shards, trains briefly on the store built from "
+                    "Defaults: pipelines/train_<model>.toml (Adam, lr 1e-3 halved every 30 epochs, batch 64, "
+                    "bf16; docs/model.md lists the departures from the paper). With no --shards, trains briefly "
+                    "on the store built from "
                     "the built-in synthetic sample (RUN_DIR/sample_store, built by cgtp-preprocess).",
         allow_abbrev=False, formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     p.add_argument("--shards", type=Path, default=None, help="training store (directory with manifest.json)")

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 
 import pytest
@@ -9,19 +10,42 @@ import pytest
 from cgtp_data.errors import ConfigError
 from cgtp_model.config import DEFAULT_TRAIN_CONFIG, PIPELINES_DIR, RunConfig, load_run_config
 
+SHIPPED = ("cgtp", "cgtp_nointer", "tnt", "lstm_ed", "vectornet_nognn", "vectornet")
+
 
 @pytest.mark.unit
-@pytest.mark.parametrize("name", ["train_cgtp.toml", "train_tnt.toml", "train_cgtp_nointer.toml"])
-def test_shipped_configs_load(name: str) -> None:
-    config = load_run_config(PIPELINES_DIR / name)
-    assert config.train.lr == 5e-3 and config.train.batch_size == 64 and config.train.lr_step_epochs == 30
+@pytest.mark.parametrize("name", SHIPPED)
+def test_shipped_configs_load_and_share_the_training_settings(name: str) -> None:
+    # What the results table trains with: one optimiser setting, bf16, best.pt by joint minFDE at K = 6.
+    config = load_run_config(PIPELINES_DIR / f"train_{name}.toml")
+    assert config.train.lr == 1e-3 and config.train.batch_size == 64 and config.train.lr_step_epochs == 30
+    assert config.train.amp and config.train.best_metric == "val_minFDE6"
+    assert config.train == load_run_config(DEFAULT_TRAIN_CONFIG).train
+
+
+@pytest.mark.unit
+def test_goal_models_differ_only_where_the_method_does() -> None:
+    cgtp, nointer, tnt = (load_run_config(PIPELINES_DIR / f"train_{n}.toml") for n in ("cgtp", "cgtp_nointer", "tnt"))
+    assert cgtp.model == nointer.model == tnt.model
+    assert cgtp.model.goal_nms and cgtp.model.goal_uses_history
+    # CGTP: the paper's loss (L_joint reaching A's marginal) after a warm-up; the ablation and TNT have no L_joint.
+    assert cgtp.loss.joint and cgtp.loss.joint_grad_to_marginal and cgtp.loss.joint_warmup_steps == 60
+    assert replace(cgtp.loss, joint=False) == replace(nointer.loss, joint_grad_to_marginal=True,
+                                                      joint_warmup_steps=60)
+    assert not tnt.loss.joint and tnt.model_name == "tnt"
 
 
 @pytest.mark.unit
 def test_defaults_are_the_papers() -> None:
-    c = load_run_config(DEFAULT_TRAIN_CONFIG)
-    assert c == RunConfig()
+    c = RunConfig()
     assert c.model.d_big_h == 96 and c.model.top_k == 5 and c.model.mlp_hidden == 128
+    assert c.train.lr == 5e-3 and c.train.batch_size == 64 and c.train.lr_step_epochs == 30
+    assert c.loss.joint and c.loss.joint_grad_to_marginal and c.loss.joint_warmup_steps == 0
+    # The shipped CGTP config departs from them only in the fields docs/model.md lists.
+    shipped = load_run_config(DEFAULT_TRAIN_CONFIG)
+    assert shipped == replace(c, model=replace(c.model, goal_uses_history=True),
+                              loss=replace(c.loss, joint_warmup_steps=60),
+                              train=replace(c.train, lr=1e-3, amp=True))
 
 
 @pytest.mark.unit
