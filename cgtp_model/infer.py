@@ -123,7 +123,10 @@ def select_pairs(arrays: dict[str, np.ndarray], num_pairs: int, threshold_m: flo
 
 def metrics_by_k(arrays: dict[str, np.ndarray], threshold_m: float, ks: tuple[int, ...] = EVAL_KS,
                  miss_threshold_m: float = 2.0) -> dict[str, dict[str, Any]]:
-    """Joint, marginal, OR and CR metrics at each K of ``ks`` (at most the M pairs predicted) from one run.
+    """Joint, marginal, OR and CR metrics at each K of ``ks`` from one run of M pairs per sample.
+
+    A K above M uses all M pairs (a predictor of fewer pairs, such as constant velocity's one, is scored
+    on what it has; ``num_pairs`` says how many that was).
 
     Returns:
         ``{"1": {...}, "6": {...}, "25": {...}}``, each with ``num_pairs``, ``joint``, ``marginal``, ``OR``,
@@ -131,11 +134,13 @@ def metrics_by_k(arrays: dict[str, np.ndarray], threshold_m: float, ks: tuple[in
     """
     out: dict[str, dict[str, Any]] = {}
     m = arrays["score"].shape[1]
+    done: dict[int, dict[str, Any]] = {}
     for k in ks:
-        metrics = compute_metrics(select_pairs(arrays, k, threshold_m), miss_threshold_m)
-        out[str(k)] = {key: metrics[key] for key in ("num_pairs", "joint", "marginal", "OR", "CR") if key in metrics}
-        if k >= m:
-            break
+        kept = min(k, m)
+        if kept not in done:
+            metrics = compute_metrics(select_pairs(arrays, kept, threshold_m), miss_threshold_m)
+            done[kept] = {key: metrics[key] for key in ("num_pairs", "joint", "marginal", "OR", "CR") if key in metrics}
+        out[str(k)] = done[kept]
     return out
 
 
@@ -459,7 +464,7 @@ def evaluate(predictor: Predictor, store: Path | str, config: InferConfig, devic
     elapsed = time.perf_counter() - start
     arrays = acc.arrays()
     metrics = compute_metrics(arrays, dataset=acc.dataset)
-    metrics["by_k"] = metrics_by_k(arrays, config.nms_threshold_m)
+    metrics["by_k"] = metrics_by_k(arrays, config.nms_threshold_m, tuple(k for k in EVAL_KS if k <= config.num_pairs))
     metrics.update(extra or {})
     metrics["store"] = str(store)
     metrics["nms_threshold_m"] = config.nms_threshold_m

@@ -280,7 +280,7 @@ def validate(model: TrainableModel, store: Path, config: RunConfig, device: torc
     acc = run_inference(model, store, infer, device, limit_units=limit_units, progress=progress)
     by_k = metrics_by_k(acc.arrays(), infer.nms_threshold_m, ks=(6, 25))
     for k, suffix in (("25", ""), ("6", "6")):
-        joint = by_k.get(k, by_k.get("25", {})).get("joint")  # a model with fewer pairs: its own K
+        joint = by_k[k].get("joint")
         if joint:
             row.update({f"val_minADE{suffix}": joint["minADE"], f"val_minFDE{suffix}": joint["minFDE"],
                         f"val_MR{suffix}": joint["MR"]})

@@ -56,3 +56,10 @@ def test_cli_eval_writes_metrics_at_k_1_6_25(tiny_store: Path, tmp_path: Path) -
     assert rc == 0
     one = json.loads((tmp_path / "eval1" / "metrics.json").read_text())
     assert one["num_pairs"] == 1 and one["joint"] == metrics["by_k"]["1"]["joint"]
+    assert list(one["by_k"]) == ["1"]  # a run at K = 1 cannot say what 6 pairs would score
+    # Constant velocity has one pair: every K of the table scores that pair.
+    rc = eval_cli.main(["--model", "constant-velocity", "--shards", str(tiny_store), "--out", str(tmp_path / "cv"),
+                        "--no-progress"])
+    assert rc == 0
+    cv = json.loads((tmp_path / "cv" / "metrics.json").read_text())["by_k"]
+    assert sorted(cv, key=int) == ["1", "6", "25"] and cv["25"] == cv["1"] and cv["25"]["num_pairs"] == 1
