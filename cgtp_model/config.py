@@ -5,7 +5,10 @@ One frozen dataclass per component, grouped in :class:`RunConfig`, loaded from t
 from the command line and saved whole (as a plain dict) in every checkpoint.
 
 Defaults are the paper's (section IV and V-A.3): d_h = 16, L = 3, MLPs of 128, GRUs of 128,
-top 5 goals per agent, Adam with lr 5e-3 halved every 30 epochs, batch 64.
+5 goals per agent, Adam with lr 5e-3 halved every 30 epochs, batch 64, L_joint from the first step;
+except the goal selection, NMS over the 50 best candidates by default (``[model] goal_nms``; the
+paper's plain top 5 collapses the 25 pairs into one). The shipped ``pipelines/train_*.toml`` depart
+further; docs/model.md lists how and why.
 """
 
 from __future__ import annotations
@@ -23,6 +26,8 @@ from cgtp_data.errors import ConfigError
 
 PIPELINES_DIR: Final = Path(__file__).resolve().parent.parent / "pipelines"
 DEFAULT_TRAIN_CONFIG: Final = PIPELINES_DIR / "train_cgtp.toml"
+BEST_METRICS: Final = ("val_minFDE6", "val_MR6", "val_minFDE", "val_MR", "val_loss")
+"""Validation values ``[train] best_metric`` may select ``best.pt`` by (lower is better)."""
 
 
 @unique
@@ -51,6 +56,14 @@ class ModelConfig:
         position_scale_m: positions fed to the MLP heads and GRUs are divided by this (metres), and
             the trajectory head's output multiplied by it; a fixed input normalisation.
         goal_uses_history: also feed s_i^X to the four goal heads (not in the paper; off by default).
+        goal_nms: how CGTP and TNT pick the top_k goals of A's marginal and of each of B's (conditional
+            or marginal) distributions: True takes the ``goal_nms_candidates`` best candidates and keeps,
+            in score order, those at least ``goal_nms_threshold_m`` from every goal kept before (TNT's
+            M = 50 targets + NMS); False is the paper's plain top-K (adjacent candidates 0.5 m apart on a
+            smooth score peak, so the 25 pairs collapse into one). Used in training (L_joint's pairs)
+            and inference alike.
+        goal_nms_candidates: M, the candidates NMS looks at (>= top_k).
+        goal_nms_threshold_m: minimum distance between two kept goals' candidates, metres.
     """
 
     d_h: int = 16
@@ -61,6 +74,9 @@ class ModelConfig:
     top_k: int = 5
     position_scale_m: float = 10.0
     goal_uses_history: bool = False
+    goal_nms: bool = True
+    goal_nms_candidates: int = 50
+    goal_nms_threshold_m: float = 2.0
 
     @property
     def d_big_h(self) -> int:
@@ -73,6 +89,11 @@ class ModelConfig:
                 raise ConfigError(f"[model] {name} must be >= 1, got {getattr(self, name)}")
         if self.position_scale_m <= 0:
             raise ConfigError(f"[model] position_scale_m must be > 0, got {self.position_scale_m}")
+        if self.goal_nms_candidates < self.top_k:
+            raise ConfigError(f"[model] goal_nms_candidates ({self.goal_nms_candidates}) must be >= top_k"
+                              f" ({self.top_k})")
+        if self.goal_nms_threshold_m < 0:
+            raise ConfigError(f"[model] goal_nms_threshold_m must be >= 0, got {self.goal_nms_threshold_m}")
 
 
 @dataclass(frozen=True)
@@ -90,6 +111,9 @@ class LossConfig:
         joint_grad_to_marginal: L_joint^g's gradient reaches A's marginal scores pi(A) (the paper's
             loss, True) or only B's conditional scores (False). Its target pair is chosen among A's
             *current* top 5, so early in training it rewards the least wrong of A's wrong goals.
+        joint_warmup_steps: L_joint^g is left out (not computed, weight 0) for the first N optimiser
+            steps of a run, so that L_A^g and L_B|A^g first give A's marginal goals that a target pair
+            can be chosen from (0: on from the first step, as in the paper).
     """
 
     goal_a: bool = True
@@ -103,12 +127,15 @@ class LossConfig:
     num_positives: int = 5
     goal_bce_norm: str = "positives"
     joint_grad_to_marginal: bool = True
+    joint_warmup_steps: int = 0
 
     def validate(self) -> None:
         if not (self.goal_a or self.goal_b or self.joint or self.traj):
             raise ConfigError("[loss] every term is switched off; nothing would be trained")
         if self.num_positives < 1:
             raise ConfigError(f"[loss] num_positives must be >= 1, got {self.num_positives}")
+        if self.joint_warmup_steps < 0:
+            raise ConfigError(f"[loss] joint_warmup_steps must be >= 0, got {self.joint_warmup_steps}")
         if self.goal_bce_norm not in ("positives", "candidates"):
             raise ConfigError(f"[loss] goal_bce_norm must be 'positives' or 'candidates', got {self.goal_bce_norm!r}")
 
@@ -131,7 +158,10 @@ class TrainConfig:
         compile: ``torch.compile`` the model on CUDA (ignored on CPU).
         save_every_steps: also checkpoint every N optimiser steps (0 = at epoch ends only).
         deterministic: ``torch.use_deterministic_algorithms(True)`` (CPU runs are deterministic anyway).
-        val_every_epochs: run validation (losses and joint metrics at K = 25) every N epochs.
+        val_every_epochs: run validation (losses and joint metrics at K = 25 and 6) every N epochs.
+        best_metric: the validation value ``checkpoints/best.pt`` minimises, from real inference:
+            ``val_minFDE6`` / ``val_MR6`` (joint, the 6 pairs after NMS), ``val_minFDE`` / ``val_MR``
+            (all 25 pairs), or ``val_loss`` (the teacher-forced loss).
     """
 
     epochs: int = 200
@@ -149,6 +179,7 @@ class TrainConfig:
     save_every_steps: int = 0
     deterministic: bool = True
     val_every_epochs: int = 1
+    best_metric: str = "val_minFDE6"
 
     def validate(self) -> None:
         if self.epochs < 1 or self.batch_size < 1:
@@ -157,6 +188,8 @@ class TrainConfig:
             raise ConfigError("[train] need lr > 0, lr_step_epochs >= 1 and 0 < lr_gamma <= 1")
         if self.val_every_epochs < 1:
             raise ConfigError("[train] val_every_epochs must be >= 1")
+        if self.best_metric not in BEST_METRICS:
+            raise ConfigError(f"[train] best_metric must be one of {list(BEST_METRICS)}, got {self.best_metric!r}")
         if self.num_workers < 0 or self.shuffle_buffer < 0 or self.save_every_steps < 0:
             raise ConfigError("[train] num_workers, shuffle_buffer and save_every_steps must be >= 0")
 
