@@ -1,6 +1,6 @@
 """`cgtp-synth`: synthetic interactive driving scenes in the Argoverse 1 on-disk format.
 
-Generate:  cgtp-synth --out DIR --scenes N --seed S [--kind K] [--junction-ratio R] [-j N] [--map-size M]
+Generate:  cgtp-synth --out DIR --scenes N --seed S [--kind K] [--junction-ratio R] [-j N] [--map-size M] [--twins]
 Plot:      cgtp-synth --plot SCENE_ID --out DIR --png FILE
 """
 
@@ -29,13 +29,17 @@ def _build_parser() -> argparse.ArgumentParser:
     p.add_argument("--scenes", type=int, help="number of scenes to generate (required unless --plot)")
     p.add_argument("--seed", type=int, default=0, help="run seed; same seed and arguments give the same bytes")
     p.add_argument("--kind", choices=[k.value for k in KindChoice], default=KindChoice.MIXED.value,
-                   help="interaction kind; 'mixed' draws one per scene")
+                   help="interaction kind; 'mixed' draws one per scene; the hidden-* kinds decide after the "
+                        "observation window (docs/synthetic.md), 'mixed-hidden' draws one of them per scene")
     p.add_argument("--junction-ratio", type=float, default=None,
                    help="fraction of scenes at intersections, in [0, 1] (default 0.5; 1 for left-turn)")
     p.add_argument("-j", "--jobs", type=int, default=1, help="worker processes")
     p.add_argument("--map-size", choices=[m.value for m in MapSize], default=MapSize.SMALL.value,
                    help="road network: 'small' (~900 lane segments) or 'city' (>5000)")
     p.add_argument("--first-id", type=int, default=1, help="scene id of the first scene (ids are consecutive)")
+    p.add_argument("--twins", action="store_true",
+                   help="hidden-intention kinds only: write every scene twice from the same state up to the last "
+                        "observed step, B not going (id first + 2i) and B going (id first + 2i + 1)")
     p.add_argument("--overwrite", action="store_true", help="replace the generated files of a non-empty --out")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--plot", metavar="SCENE_ID", help="render scene SCENE_ID of --out to --png and exit")
@@ -68,6 +72,7 @@ def main(argv: list[str] | None = None) -> int:
         overwrite=args.overwrite,
         first_scene_id=args.first_id,
         progress=not args.no_progress and sys.stderr.isatty(),
+        twins=args.twins,
     )
     from cgtp_data.synth.generator import generate
 

@@ -17,20 +17,37 @@ MAX_SCENES: Final = 10_000_000
 DEFAULT_JUNCTION_RATIO: Final = 0.5
 
 
+HIDDEN_PREFIX: Final = "hidden-"
+
+
 @unique
 class KindChoice(Enum):
-    """``--kind``: one interaction kind, or ``mixed`` (each scene draws one)."""
+    """``--kind``: one interaction kind, or ``mixed`` (each scene draws one).
+
+    The ``hidden-*`` kinds are the hidden-intention scenes (``cgtp_data.synth.hidden``): B decides
+    after the observation window; ``mixed-hidden`` draws one of them per scene.
+    """
 
     CUT_IN = "cut-in"
     YIELD = "yield"
     MERGE = "merge"
     LEFT_TURN = "left-turn"
     MIXED = "mixed"
+    HIDDEN_CUT_IN = "hidden-cut-in"
+    HIDDEN_YIELD = "hidden-yield"
+    HIDDEN_MERGE = "hidden-merge"
+    HIDDEN_LEFT_TURN = "hidden-left-turn"
+    MIXED_HIDDEN = "mixed-hidden"
+
+    @property
+    def hidden(self) -> bool:
+        """A hidden-intention kind."""
+        return self is KindChoice.MIXED_HIDDEN or self.value.startswith(HIDDEN_PREFIX)
 
     def kinds(self) -> tuple[InteractionKind, ...]:
-        if self is KindChoice.MIXED:
+        if self in (KindChoice.MIXED, KindChoice.MIXED_HIDDEN):
             return tuple(InteractionKind)
-        return (InteractionKind(self.value),)
+        return (InteractionKind(self.value.removeprefix(HIDDEN_PREFIX)),)
 
 
 @dataclass(frozen=True)
@@ -48,6 +65,8 @@ class SynthConfig:
         overwrite: replace an existing non-empty output folder's generated files.
         first_scene_id: id of scene 0 (ids are consecutive decimal integers).
         progress: show a progress bar.
+        twins: (hidden kinds only) write every scene twice, B not going then B going, under ids
+            ``first + 2 i`` and ``first + 2 i + 1``: ``2 * num_scenes`` files.
     """
 
     out_dir: Path
@@ -60,11 +79,15 @@ class SynthConfig:
     overwrite: bool = False
     first_scene_id: int = 1
     progress: bool = False
+    twins: bool = False
 
     def validate(self) -> None:
         """Raise ``ConfigError`` with a clear message on any bad value."""
         if not 1 <= self.num_scenes <= MAX_SCENES:
             raise ConfigError(f"--scenes must be between 1 and {MAX_SCENES}, got {self.num_scenes}")
+        if self.twins and not self.kind.hidden:
+            raise ConfigError(f"--twins needs a hidden-intention --kind (hidden-cut-in, ..., mixed-hidden), "
+                              f"got --kind {self.kind.value}")
         if not 0 <= self.seed < 2**63:
             raise ConfigError(f"--seed must be a non-negative integer below 2**63, got {self.seed}")
         if self.jobs < 1:
@@ -93,9 +116,11 @@ class SynthSummary:
     """What a run produced.
 
     Attributes:
-        out_dir: the output folder. num_scenes: scenes written. failed: scene ids that could not be
-        generated, with the reason. by_kind / junction / near_miss: counts. attempts: total
-        simulation attempts (a design that misses its interaction or collides is redrawn).
+        out_dir: the output folder. num_scenes: scenes written (twins count twice). failed: scene ids
+        that could not be generated, with the reason. by_kind / junction / near_miss: counts.
+        hidden / goes / probability_sum: hidden-intention scenes, those where B goes, and the sum of
+        their stated probabilities. attempts: total simulation attempts (a design that misses its
+        interaction or collides is redrawn).
         elapsed_s: wall time. map_segments: lane segments of the map. jobs: workers used.
     """
 
@@ -105,6 +130,9 @@ class SynthSummary:
     by_kind: dict[str, int] = field(default_factory=dict)
     junction: int = 0
     near_miss: int = 0
+    goes: int = 0
+    hidden: int = 0
+    probability_sum: float = 0.0
     attempts: int = 0
     elapsed_s: float = 0.0
     map_segments: int = 0
@@ -125,6 +153,11 @@ class SynthSummary:
             f"  junction: {self.junction}, non-junction: {self.num_scenes - self.junction}, "
             f"near-miss: {self.near_miss}",
             f"  simulation attempts: {self.attempts} ({self.attempts / max(self.num_scenes, 1):.2f} per scene)",
+        ]
+        if self.hidden:
+            lines.append(f"  hidden intention: B goes in {self.goes} of {self.hidden} "
+                         f"(stated probabilities sum to {self.probability_sum:.1f})")
+        lines += [
             f"  map: {self.map_segments} lane segments",
             f"  failed: {len(self.failed)}",
         ]

@@ -43,6 +43,7 @@ class Design:
         conflict_a / conflict_b: for junction yield / left-turn / merge scenes, the conflict zone
             ``(start, end)`` in metres along A's and B's initial routes.
         b_connector: the connector lane B must enter (left-turn, junction merge), or -1.
+        hidden: B's hidden decision, for the hidden-intention kinds (``cgtp_data.synth.hidden``); None otherwise.
     """
 
     kind: InteractionKind
@@ -52,6 +53,25 @@ class Design:
     conflict_b: tuple[float, float] | None = None
     b_connector: int = -1
     notes: dict[str, float] = field(default_factory=dict)
+    hidden: HiddenIntention | None = None
+
+
+@dataclass(frozen=True)
+class HiddenIntention:
+    """B's decision in a hidden-intention scene: made at ``decision_step``, after the observation window.
+
+    Attributes:
+        decision_step: the two branches (B goes / B does not) are identical up to and including this
+            step (10 Hz, 0 = the first step) and may differ from the next one on.
+        probability: P(B goes), the design's stated probability (see ``cgtp_data.synth.hidden``).
+        observable: the part of the logit that the observed state carries, in [-1, 1] before weighting.
+        trait: B's hidden temperament, the part of the logit nothing in the scene shows.
+    """
+
+    decision_step: int
+    probability: float
+    observable: float
+    trait: float
 
 
 # ---------------------------------------------------------------------------- vehicles

@@ -63,6 +63,13 @@ class VehicleSpec:
         mandatory_side: +1 / -1: must change to the left / right neighbour after ``mandatory_after_s``.
         lc_ahead_of / lc_behind_of: a mandatory change only ends ahead of / behind this vehicle.
         yield_to: vehicle to let pass at a highway merge (zipper order forced), or -1.
+        hold_until_s: the *undecided* phase of a hidden-intention scene (``cgtp_data.synth.hidden``):
+            before this time the vehicle changes no lane (not even off an acceleration lane), ignores
+            ``yield_to`` and commits at no conflict zone (it approaches as if the gap were refused).
+        go_before: after ``hold_until_s``, the vehicle takes its conflict zone with this vehicle first,
+            whatever the gap (the "goes" decision), or -1.
+        wait_for: the vehicle does not commit to its conflict zone with this vehicle before that
+            vehicle has cleared it (the "does not go" decision), or -1.
     """
 
     lanes: list[int]
@@ -87,6 +94,9 @@ class VehicleSpec:
     lc_behind_of: int = -1
     yield_to: int = -1
     take_exits: bool = False
+    hold_until_s: float = 0.0
+    go_before: int = -1
+    wait_for: int = -1
 
 
 @dataclass(frozen=True)
@@ -200,6 +210,12 @@ class Simulation:
         self.lc_ahead_of = np.where(self.lc_ahead_of >= 0, self.lc_ahead_of + offset, -1)
         self.lc_behind_of = np.array([sp.lc_behind_of for sp in specs], dtype=np.int64)
         self.lc_behind_of = np.where(self.lc_behind_of >= 0, self.lc_behind_of + offset, -1)
+        self.hold_until = np.array([sp.hold_until_s for sp in specs])
+        self.go_before = np.array([sp.go_before for sp in specs], dtype=np.int64)
+        self.go_before = np.where(self.go_before >= 0, self.go_before + offset, -1)
+        self.wait_for = np.array([sp.wait_for for sp in specs], dtype=np.int64)
+        self.wait_for = np.where(self.wait_for >= 0, self.wait_for + offset, -1)
+        self.any_hidden = bool((self.hold_until > 0).any() or (self.go_before >= 0).any() or (self.wait_for >= 0).any())
         self._arange = np.arange(n)
         self.vp_i, self.vp_j, self.vp_start = self._pairs(self._arange)
         pair_index = {(a, b): k for k, (a, b) in enumerate(zip(self.vp_i.tolist(), self.vp_j.tolist(), strict=True))}
@@ -400,6 +416,9 @@ class Simulation:
         before = front[i] < a0 + 0.5
         waiting = yields & ~cleared & ~committed & before
         near = (a0 - front[i]) < (vi * vi) / (2.0 * self.b[i]) + 4.0
+        if self.any_hidden:  # hidden-intention decisions (VehicleSpec.hold_until_s / go_before / wait_for)
+            gap_ok = (gap_ok | (self.go_before[i] == j)) & ~((self.wait_for[i] == j) & ~cleared)
+            gap_ok &= self.t_s >= self.hold_until[i]  # undecided: approach as if the gap were refused
         commit_now = waiting & gap_ok & near
         committed |= commit_now | (yields & ~before & ~cleared)
         self.cleared[k] = cleared
@@ -423,6 +442,8 @@ class Simulation:
         cap = np.full(self.n, np.inf)
         lanes = self.current_lanes()
         for i in np.flatnonzero(self.yield_to >= 0).tolist():
+            if self.t_s < self.hold_until[i]:
+                continue
             j = int(self.yield_to[i])
             if self.smap.meta[int(lanes[i])].kind is LaneKind.HIGHWAY and self.r2[i] < 0:
                 self.yield_to[i] = -1
@@ -460,6 +481,8 @@ class Simulation:
         if discretionary:
             wants |= self.discretionary & (free_acc - self.acc > MOBIL_THRESHOLD_MPS2)
         eligible = (self.r2 < 0) & (self.t_s - self.lc_last_t >= 3.0) & (self.v >= 2.0) & wants
+        if self.any_hidden:
+            eligible &= self.t_s >= self.hold_until
         for i in np.flatnonzero(eligible).tolist():
             spec = self.specs[i]
             lane_id = int(lanes[i])
