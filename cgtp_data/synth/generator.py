@@ -33,10 +33,6 @@ from cgtp_data.datasets.synthetic.sidecar import (
 )
 from cgtp_data.errors import ConfigError, SceneError
 from cgtp_data.synth.config import NUM_STEPS, SynthConfig, SynthSummary
-from cgtp_data.synth.map_writer import write_map_xml
-from cgtp_data.synth.observe import boxes_overlap, csv_text, observe, timestamps, track_ids, write_atomic
-from cgtp_data.synth.road_network import MapSize, SynthMap, cached_map
-from cgtp_data.synth.scenarios import JUNCTION_ONLY, Design, InteractionKind, design_scene, interaction_ok, is_junction
 from cgtp_data.synth.hidden import (
     branch_ok,
     branch_specs,
@@ -46,6 +42,10 @@ from cgtp_data.synth.hidden import (
     modes_separated,
     same_until_decision,
 )
+from cgtp_data.synth.map_writer import write_map_xml
+from cgtp_data.synth.observe import boxes_overlap, csv_text, observe, timestamps, track_ids, write_atomic
+from cgtp_data.synth.road_network import MapSize, SynthMap, cached_map
+from cgtp_data.synth.scenarios import JUNCTION_ONLY, Design, InteractionKind, design_scene, interaction_ok, is_junction
 from cgtp_data.synth.simulator import SimResult, Simulation, VehicleSpec
 
 log = logging.getLogger(__name__)
@@ -403,8 +403,7 @@ def generate(cfg: SynthConfig) -> SynthSummary:
     summary.num_scenes = len(rows)
     step = 2 if cfg.twins else 1
     summary.failed = [(str(cfg.first_scene_id + step * i), why) for i, written, _, why in results if written is None]
-    for _, written, attempts, _ in results:
-        summary.attempts += attempts
+    summary.attempts = sum(r[2] for r in results)
     for row in rows:
         hidden = row["latent_decision"] is not None
         kind = f"hidden-{row['interaction']}" if hidden else str(row["interaction"])

@@ -206,7 +206,8 @@ def _cut_in_junction(smap: SynthMap, rng: np.random.Generator) -> Design | None:
     v_a = float(rng.uniform(8.0, 11.0))
     v_b = v_a + float(rng.uniform(-1.5, 1.0))
     lc_duration = float(rng.uniform(2.0, 2.6))
-    d_b = max(25.0, (v_b + 1.0) * lc_duration + 8.0) + float(rng.uniform(3.0, 12.0))  # B to the stop line, at the decision
+    # B's distance to the stop line at the decision: just beyond the last point a change may start
+    d_b = max(25.0, (v_b + 1.0) * lc_duration + 8.0) + float(rng.uniform(3.0, 12.0))
     x_b = link.length_m - d_b - v_b * t_d
     len_b, _ = _car(rng, False)
     turns_a = [TurnDirection.NONE]
