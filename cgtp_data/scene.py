@@ -93,6 +93,24 @@ class Track:
 
 
 @dataclass(frozen=True, eq=False)
+class IntentionLabels:
+    """The hidden-intention labels of a synthetic scene (``cgtp-synth --kind hidden-*``, docs/synthetic.md).
+
+    Attributes:
+        latent_decision: B's decision, True when B goes (cuts in, merges ahead, takes the zone first).
+        decision_probability: P(B goes) as the scene's design states it, in (0, 1).
+        joint_mode: the label of the scene's joint mode (``b-cuts-in``, ``b-keeps-lane``, ...).
+        mode_endpoints_xy: (2, 2, 2) float64, world metres: axis 0 the mode (0 = B does not go,
+            1 = B goes), axis 1 the agent (0 = A, 1 = B), the endpoint of each branch's future.
+    """
+
+    latent_decision: bool
+    decision_probability: float
+    joint_mode: str
+    mode_endpoints_xy: NDArrayF64
+
+
+@dataclass(frozen=True, eq=False)
 class Scene:
     """One scene with its chosen interacting pair (A, B).
 
@@ -112,6 +130,7 @@ class Scene:
         interaction: synthetic interaction kind (``cut-in``...) or None.
         is_junction: synthetic junction flag or None.
         relation: Waymo relation label (``pass``, ``yield``, ``none``) or None.
+        intention: hidden-intention labels of a synthetic scene with labels, else None.
     """
 
     dataset: DatasetName
@@ -130,6 +149,7 @@ class Scene:
     is_junction: bool | None = None
     relation: str | None = None
     extra: dict[str, str] = field(default_factory=dict)
+    intention: IntentionLabels | None = None
 
     @property
     def num_steps(self) -> int:

@@ -14,6 +14,7 @@ from cgtp_data.features.frames import rotate_vectors, to_agent, world_to_agent_t
 from cgtp_data.features.future_lanes import future_lane_paths
 from cgtp_data.features.goals import LaneGoals, sample_paths_goals
 from cgtp_data.features.heading import estimate_heading
+from cgtp_data.features.intention import with_intention_labels
 from cgtp_data.features.neighbors import SceneArrays, select_surrounding
 from cgtp_data.scene import Scene, Track
 from cgtp_data.store.schema import F_A, AgentFeatures, Sample
@@ -224,7 +225,7 @@ def build_sample(scene: Scene, cfg: FeatureConfig) -> Sample:
     """
     check_pair(scene, cfg)
     arrays = SceneArrays.of(scene)
-    return Sample(
+    sample = Sample(
         sample_id=scene.sample_id,
         dataset=scene.dataset.value,
         split=scene.split,
@@ -238,3 +239,4 @@ def build_sample(scene: Scene, cfg: FeatureConfig) -> Sample:
         agent_a=build_agent_features(scene, scene.agent_a, scene.agent_b, cfg, arrays),
         agent_b=build_agent_features(scene, scene.agent_b, scene.agent_a, cfg, arrays),
     )
+    return with_intention_labels(sample, scene)

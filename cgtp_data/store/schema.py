@@ -1,4 +1,4 @@
-"""The shard schema, version 1: the only module that knows column names.
+"""The shard schema, version 2: the only module that knows column names.
 
 One row per sample (an ordered pair A, B). Shapes are fixed per store and recorded in
 :class:`StoreDims` (in the manifest and in every shard's Parquet metadata).
@@ -15,6 +15,12 @@ Lane vectors are *not* stored: consecutive key points of a lane are exactly the 
 so storing both would double the largest part of a sample (about 38 KB of 40 KB budget per agent).
 :func:`lane_vectors_from_goals` rebuilds ``(P, G-1, F_L)`` lane vectors from the stored goals and
 flags, losslessly; readers and the model call it. See docs/feature_store.md.
+
+Version 2 adds the hidden-intention labels of the synthetic benchmark (:data:`INTENTION_FIELDS`,
+docs/synthetic.md), null for every other sample: ``latent_decision`` (bool, B goes),
+``decision_probability`` (float32, P(B goes)), ``joint_mode`` (string) and ``mode_endpoint_xy``
+((2 modes, 2 agents, 2) float32: mode 0 = B does not go, 1 = B goes; agent 0 = A in A's frame,
+agent 1 = B in B's frame; metres).
 """
 
 from __future__ import annotations
@@ -26,14 +32,15 @@ from typing import Final
 
 import numpy as np
 import pyarrow as pa
+import pyarrow.compute as pc
 
 from cgtp_data.errors import SchemaMismatchError
 from cgtp_data.types import NDArrayBool, NDArrayF32, NDArrayF64, NDArrayI64, NDArrayU8
 
-SCHEMA_VERSION: Final = 1
+SCHEMA_VERSION: Final = 2
 """Bump on any change to columns, types or meaning; readers refuse versions they do not know."""
 
-KNOWN_SCHEMA_VERSIONS: Final = (1,)
+KNOWN_SCHEMA_VERSIONS: Final = (2,)
 
 META_SCHEMA_VERSION: Final = b"cgtp.schema_version"
 META_CONFIG_HASH: Final = b"cgtp.config_hash"
@@ -101,7 +108,13 @@ TOP_FIELDS: Final = (
     "interaction",
     "is_junction",
     "relation",
+    "latent_decision",
+    "decision_probability",
+    "joint_mode",
 )
+INTENTION_FIELDS: Final = ("latent_decision", "decision_probability", "joint_mode", "mode_endpoint_xy")
+"""The hidden-intention label columns (schema v2), all nullable (see the module docstring)."""
+NUM_JOINT_MODES: Final = 2
 AGENT_COLUMNS: Final = ("agent_a", "agent_b")
 
 
@@ -197,6 +210,10 @@ def sample_schema(dims: StoreDims, config_hash: str = "") -> pa.Schema:
             pa.field("interaction", pa.string(), nullable=True),
             pa.field("is_junction", pa.bool_(), nullable=True),
             pa.field("relation", pa.string(), nullable=True),
+            pa.field("latent_decision", pa.bool_(), nullable=True),
+            pa.field("decision_probability", pa.float32(), nullable=True),
+            pa.field("joint_mode", pa.string(), nullable=True),
+            pa.field("mode_endpoint_xy", _fixed(pa.float32(), NUM_JOINT_MODES, 2, 2), nullable=True),
             pa.field("agent_a", agent, nullable=False),
             pa.field("agent_b", agent, nullable=False),
         ]
@@ -293,7 +310,12 @@ class AgentFeatures:
 
 @dataclass(frozen=True, eq=False)
 class Sample:
-    """One row of the store: provenance plus the two agent blocks."""
+    """One row of the store: provenance plus the two agent blocks.
+
+    The hidden-intention labels (:data:`INTENTION_FIELDS`) are None except for the synthetic
+    hidden-intention scenes with labels; ``mode_endpoint_xy`` is then (2, 2, 2) float32 (see the
+    module docstring).
+    """
 
     sample_id: str
     dataset: str
@@ -307,6 +329,10 @@ class Sample:
     relation: str | None
     agent_a: AgentFeatures
     agent_b: AgentFeatures
+    latent_decision: bool | None = None
+    decision_probability: float | None = None
+    joint_mode: str | None = None
+    mode_endpoint_xy: NDArrayF32 | None = None
 
 
 def _fixed_array(values: np.ndarray, arrow_type: pa.DataType, n: int) -> pa.Array:
@@ -357,6 +383,12 @@ def samples_to_record_batch(samples: Sequence[Sample], schema: pa.Schema) -> pa.
     for f in schema:
         if f.name in AGENT_COLUMNS:
             columns.append(_agent_struct_array([getattr(s, f.name) for s in samples], f.type))
+        elif pa.types.is_fixed_size_list(f.type):  # nullable fixed-shape label (mode_endpoint_xy)
+            values = [getattr(s, f.name) for s in samples]
+            try:
+                columns.append(pa.array([None if v is None else np.asarray(v).tolist() for v in values], type=f.type))
+            except (ValueError, pa.ArrowInvalid) as exc:
+                raise SchemaMismatchError(f"field {f.name}: values do not fit {f.type}") from exc
         else:
             columns.append(pa.array([getattr(s, f.name) for s in samples], type=f.type))
     return pa.RecordBatch.from_arrays(columns, schema=schema)
@@ -366,6 +398,8 @@ def _column_numpy(arr: pa.Array) -> np.ndarray:
     """Nested fixed-size list column to a numpy array (n, *shape); scalars to (n,)."""
     if isinstance(arr, pa.ChunkedArray):
         arr = arr.combine_chunks()
+    if arr.null_count and pa.types.is_fixed_size_list(arr.type):  # a null label: NaN of its shape
+        arr = pc.fill_null(arr, _nan_like(arr.type))
     shape = [len(arr)]
     t = arr.type
     while pa.types.is_fixed_size_list(t):
@@ -379,6 +413,16 @@ def _column_numpy(arr: pa.Array) -> np.ndarray:
     zero_copy = pa.types.is_floating(flat.type) or pa.types.is_integer(flat.type)
     values = flat.to_numpy(zero_copy_only=False) if not zero_copy or flat.null_count else flat.to_numpy()
     return np.asarray(values).reshape(shape)
+
+
+def _nan_like(t: pa.DataType) -> pa.Scalar:
+    """A NaN-filled value of the nested fixed-size float list type ``t``."""
+    shape = []
+    leaf = t
+    while pa.types.is_fixed_size_list(leaf):
+        shape.append(leaf.list_size)
+        leaf = leaf.value_type
+    return pa.scalar(np.full(shape, np.nan).tolist(), type=t)
 
 
 def decode_agent_column(column: pa.Array) -> dict[str, np.ndarray]:

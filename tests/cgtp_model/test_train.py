@@ -14,6 +14,7 @@ from pathlib import Path
 import pytest
 import torch
 
+from cgtp_data.store.schema import SCHEMA_VERSION
 from cgtp_model.cli import eval as eval_cli
 from cgtp_model.cli import train as train_cli
 from cgtp_model.config import RunConfig, TrainConfig
@@ -65,7 +66,7 @@ def test_checkpoint_holds_everything_and_loads_weights_only(reference_run: Path)
     state = torch.load(path, map_location="cpu", weights_only=True)
     for key in ("model", "optimizer", "scheduler", "epoch", "rng", "config", "store", "history"):
         assert key in state
-    assert state["store"]["schema_version"] == 1 and state["store"]["config_hash"]
+    assert state["store"]["schema_version"] == SCHEMA_VERSION and state["store"]["config_hash"]
     assert RunConfig.from_dict(state["config"]) == FAST
     assert not path.with_name("last.pt.tmp").exists()
 

@@ -12,6 +12,7 @@ import pytest
 from cgtp_data.errors import SchemaMismatchError, StoreError
 from cgtp_data.pipeline import PreprocessRequest, run_preprocess
 from cgtp_data.store.reader import FeatureStore
+from cgtp_data.store.schema import SCHEMA_VERSION
 from tests.cgtp_data.store.fakes import FakeAdapter, small_config, write_sources
 
 N = 40  # 1 error -> 39 samples in shards of 16 rows, row groups of 8
@@ -115,7 +116,7 @@ def test_plain_pyarrow_duckdb_polars_read_the_store(store_dir: Path) -> None:
     goal_type = table.schema.field("agent_a").type.field("goal_xy").type
     assert goal_type.list_size == k and goal_type.value_type.list_size == 2
     assert pq.ParquetFile(next((store_dir / "shards").glob("*.parquet"))).schema_arrow.metadata[
-        b"cgtp.schema_version"] == b"1"
+        b"cgtp.schema_version"] == str(SCHEMA_VERSION).encode()
 
     glob = str(store_dir / "shards" / "*.parquet")
     con = duckdb.connect()

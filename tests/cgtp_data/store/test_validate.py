@@ -14,7 +14,7 @@ import pytest
 from cgtp_data.config import FeatureConfig, StoreConfig
 from cgtp_data.features.sample import build_sample
 from cgtp_data.store.manifest import read_manifest, write_manifest
-from cgtp_data.store.schema import StoreDims, sample_schema
+from cgtp_data.store.schema import SCHEMA_VERSION, StoreDims, sample_schema
 from cgtp_data.store.validate import ValidationReport, load_schema_reference, validate_store
 from cgtp_data.store.writer import ShardWriter
 from tests.cgtp_data.store.shards_store import (
@@ -53,7 +53,7 @@ def test_clean_store_has_no_problem_and_uses_the_dataset_snapshot(store: Path) -
     report = validate_store(store)
     assert report.ok, [str(p) for p in report.problems]
     assert report.rows_checked == 7 and report.shards_checked == 3 and report.row_groups_checked == 5
-    assert report.schema_reference.endswith("sample_v1_synthetic.json")
+    assert report.schema_reference.endswith(f"sample_v{SCHEMA_VERSION}_synthetic.json")
 
 
 @pytest.mark.unit
@@ -101,7 +101,7 @@ def _missing(store: Path) -> str:
 
 def _other_version_added(store: Path) -> str:
     rel = "shards/train-c00001-0000.parquet"
-    rewrite_with_version(store / _first_shard(store), store / rel, 2)
+    rewrite_with_version(store / _first_shard(store), store / rel, SCHEMA_VERSION + 1)
     append_entry(store, read_manifest(store), entry_for(store, rel, 2))
     return rel
 

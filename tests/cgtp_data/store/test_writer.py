@@ -17,6 +17,7 @@ from cgtp_data.store.schema import (
     META_CONFIG_HASH,
     META_DIMS,
     META_SCHEMA_VERSION,
+    SCHEMA_VERSION,
     Sample,
     StoreDims,
     decode_batch,
@@ -52,7 +53,7 @@ def test_round_trip_equals_input(tmp_path: Path) -> None:
     table = pq.read_table(path)
     assert table.schema.equals(schema, check_metadata=False)
     meta = pq.ParquetFile(path).schema_arrow.metadata
-    assert meta[META_SCHEMA_VERSION] == b"1" and meta[META_CONFIG_HASH] == b"abc123"
+    assert meta[META_SCHEMA_VERSION] == str(SCHEMA_VERSION).encode() and meta[META_CONFIG_HASH] == b"abc123"
     assert StoreDims.from_json(meta[META_DIMS]) == DIMS
     arrays = decode_batch(table)
     for i, s in enumerate(samples):
