@@ -13,6 +13,8 @@
   is each agent's ``history_xy`` + ``future_xy`` in its own frame (current step ``T_obs - 1``, heading
   pi/2, speed ``|velocity_xy|``), and the best 6 pairs by score give the speed-scaled miss rate,
   minADE and minFDE at 3 / 5 / 8 s, mAP under both bucket versions, and Waymo's true-box overlap.
+- On a store of hidden-intention scenes, ``metrics["hidden_intention"]``: mode coverage, coherent top
+  pair and their oracle line (:mod:`cgtp_model.eval_intention`).
 """
 
 from __future__ import annotations
@@ -34,6 +36,7 @@ from tqdm import tqdm
 from cgtp_model import metrics as M
 from cgtp_model.config import InferConfig
 from cgtp_model.data import PairBatch, StoreDataset, make_loader
+from cgtp_model.eval_intention import intention_metrics, read_intention_labels
 from cgtp_model.metrics.waymo import WAYMO_MAX_PREDICTIONS
 from cgtp_model.modules.frames import agent_to_world, frame_transform
 from cgtp_model.outputs import PairPrediction
@@ -396,6 +399,10 @@ def evaluate(predictor: Predictor, store: Path | str, config: InferConfig, devic
     elapsed = time.perf_counter() - start
     arrays = acc.arrays()
     metrics = compute_metrics(arrays, dataset=acc.dataset)
+    hidden = intention_metrics(acc.sample_ids, arrays["traj_a"], arrays["traj_b"], arrays["score"],
+                               read_intention_labels(store))
+    if hidden is not None:  # a store of hidden-intention scenes (docs/synthetic.md)
+        metrics["hidden_intention"] = hidden
     metrics.update(extra or {})
     metrics["store"] = str(store)
     metrics["nms_threshold_m"] = config.nms_threshold_m

@@ -15,7 +15,9 @@ row inside that shard and the sample id):
   the manifest.
 - ``shape``: fixed sizes against the manifest's dims (K = P * G goal candidates, O + 1 agents, P lanes, ...).
 - ``finite``: no NaN or Inf where the masks say the data is valid (and in transforms, boxes, velocities).
-- ``labels``: the target index is -1 or points to a valid candidate; ``lane_valid`` matches the goals.
+- ``labels``: the target index is -1 or points to a valid candidate; ``lane_valid`` matches the goals;
+  the hidden-intention labels (schema v2) are complete or absent, with a probability in (0, 1), and
+  only on synthetic samples.
 - ``unique_id``: no ``sample_id`` appears twice in the store.
 
 Reading is streaming: one row group of one shard at a time. The only state that grows with the store
@@ -37,6 +39,7 @@ import pyarrow.parquet as pq
 
 import cgtp_data
 from cgtp_data.errors import CgtpError
+from cgtp_data.scene import DatasetName
 from cgtp_data.store.errors_table import ERROR_SCHEMA
 from cgtp_data.store.manifest import Manifest, ShardEntry, read_manifest
 from cgtp_data.store.schema import (
@@ -329,6 +332,35 @@ def _check_rows(arrays: Mapping[str, np.ndarray], dims: StoreDims, shard: str, f
         for r in np.flatnonzero(mismatch):
             report.add("labels", f"{role}.lane_valid disagrees with {role}.goal_valid", shard,
                        first_row + int(r), str(ids[r]))
+    _check_intention_labels(arrays, shard, first_row, report)
+
+
+def _check_intention_labels(arrays: Mapping[str, np.ndarray], shard: str, first_row: int,
+                            report: ValidationReport) -> None:
+    """The hidden-intention columns: all four set or all null, a probability in (0, 1), finite mode
+    endpoints, and only on synthetic samples."""
+    if "latent_decision" not in arrays:
+        return
+    ids = arrays["sample_id"]
+    decision = np.array([v is not None for v in arrays["latent_decision"].tolist()])
+    mode = np.array([v is not None for v in arrays["joint_mode"].tolist()])
+    p = arrays["decision_probability"].astype(np.float64)
+    ends = arrays["mode_endpoint_xy"].astype(np.float64).reshape(len(ids), -1)
+    has_p, has_ends = ~np.isnan(p), ~np.isnan(ends).all(axis=1)
+    partial = (decision != mode) | (decision != has_p) | (decision != has_ends)
+    for r in np.flatnonzero(partial):
+        report.add("labels", "hidden-intention labels only partly set (latent_decision, decision_probability, "
+                   "joint_mode and mode_endpoint_xy go together)", shard, first_row + int(r), str(ids[r]))
+    bad_p = has_p & ~((p > 0.0) & (p < 1.0))
+    for r in np.flatnonzero(bad_p):
+        report.add("labels", f"decision_probability {p[r]} outside (0, 1)", shard, first_row + int(r), str(ids[r]))
+    bad_ends = has_ends & ~np.isfinite(ends).all(axis=1)
+    for r in np.flatnonzero(bad_ends):
+        report.add("finite", "NaN or Inf in mode_endpoint_xy", shard, first_row + int(r), str(ids[r]))
+    foreign = decision & (arrays["dataset"].astype(str) != DatasetName.SYNTHETIC.value)
+    for r in np.flatnonzero(foreign):
+        report.add("labels", "hidden-intention labels on a sample that is not synthetic", shard,
+                   first_row + int(r), str(ids[r]))
 
 
 # --------------------------------------------------------------------------- files

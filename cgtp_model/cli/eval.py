@@ -11,6 +11,7 @@ import argparse
 import json
 import sys
 from pathlib import Path
+from typing import Any
 
 import torch
 
@@ -26,6 +27,20 @@ DEFAULT_NUM_PAIRS = 25
 def default_num_pairs(dataset: str) -> int:
     """Pairs per sample when ``--k`` is not given: 6 (after NMS) for Waymo, all 25 otherwise."""
     return WAYMO_NUM_PAIRS if dataset == "waymo" else DEFAULT_NUM_PAIRS
+
+
+def hidden_intention_lines(h: dict[str, Any]) -> str:
+    """The two report lines of a hidden-intention store: the model's figures and the oracle's."""
+    def fmt(v: object) -> str:
+        return f"{v:.3f}" if isinstance(v, float) else str(v)
+
+    cover = ", ".join(f"{k} {fmt(v)}" for k, v in h["mode_coverage"].items())
+    o = h["oracle"]
+    oracle = ", ".join(f"{k} {fmt(v)}" for k, v in o["mode_coverage"].items())
+    return (f"  hidden intention ({h['num_samples']} samples): mode coverage {cover}; coherent top pair "
+            f"{fmt(h['coherent_top_pair'])}\n"
+            f"  oracle (from the known mode probabilities): mode coverage {oracle}; coherent top pair "
+            f"{fmt(o['coherent_top_pair'])}; MR@1 >= {fmt(o['MR@1_lower_bound'])}")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -100,6 +115,8 @@ def main(argv: list[str] | None = None) -> int:
         w = m["waymo"]
         shown = {k: w[k]["mean"] for k in w if isinstance(w[k], dict) and "mean" in w[k]}
         print(f"  waymo (K = {w.get('K')}, 2 Hz, mean over 3/5/8 s): {json.dumps(shown) if shown else w}")
+    if "hidden_intention" in m:
+        print(hidden_intention_lines(m["hidden_intention"]))
     print(f"  predictions: {summary.predictions_path}")
     print(f"  metrics: {summary.metrics_path}")
     return EXIT_OK

@@ -9,6 +9,7 @@ frames; docs/metrics.md gives the definitions and conventions.
 - :mod:`~cgtp_model.metrics.cut_in`: the cut-in rate CR and the lane lookup from goal candidates.
 - :mod:`~cgtp_model.metrics.waymo`: Waymo miss rate, minADE/minFDE and mAP with trajectory buckets.
 - :mod:`~cgtp_model.metrics.boxes`: oriented boxes and the exact overlap test.
+- :mod:`~cgtp_model.metrics.modes`: mode coverage, coherent top pair and their oracle (hidden-intention scenes).
 """
 
 from cgtp_model.metrics._arrays import MetricInputError
@@ -26,6 +27,16 @@ from cgtp_model.metrics.displacement import (
     joint_displacement_metrics,
     marginal_displacement_metrics,
     pair_errors,
+)
+from cgtp_model.metrics.modes import (
+    CoherentTopPairResult,
+    ModeCoverageResult,
+    ModeOracle,
+    coherent_top_pair,
+    hidden_intention_metrics,
+    mode_coverage,
+    mode_oracle,
+    predicted_modes,
 )
 from cgtp_model.metrics.overlap import (
     OverlapResult,
@@ -61,11 +72,14 @@ __all__ = [
     "ArgoverseOfficialResult",
     "BucketConstants",
     "BucketVersion",
+    "CoherentTopPairResult",
     "CutInResult",
     "EndpointLanePosition",
     "JointDisplacementResult",
     "MarginalDisplacementResult",
     "MetricInputError",
+    "ModeCoverageResult",
+    "ModeOracle",
     "OverlapResult",
     "StepThresholds",
     "TrajectoryType",
@@ -81,14 +95,19 @@ __all__ = [
     "boxes_overlap",
     "classify_ground_truth",
     "classify_trajectory_type",
+    "coherent_top_pair",
     "cut_in_rate",
     "endpoint_lane_positions",
     "headings_from_motion",
+    "hidden_intention_metrics",
     "joint_displacement_metrics",
     "joint_trajectory_type",
     "marginal_displacement_metrics",
+    "mode_coverage",
+    "mode_oracle",
     "pair_errors",
     "pair_overlap_rate",
+    "predicted_modes",
     "speed_scale",
     "subsample_future_to_prediction_rate",
     "waymo_displacement_metrics",
