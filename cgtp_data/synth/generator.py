@@ -33,15 +33,7 @@ from cgtp_data.datasets.synthetic.sidecar import (
 )
 from cgtp_data.errors import ConfigError, SceneError
 from cgtp_data.synth.config import NUM_STEPS, SynthConfig, SynthSummary
-from cgtp_data.synth.hidden import (
-    branch_ok,
-    branch_specs,
-    design_hidden_scene,
-    joint_mode_label,
-    mode_endpoints,
-    modes_separated,
-    same_until_decision,
-)
+from cgtp_data.synth.hidden import branch_specs, check_branches, design_hidden_scene, joint_mode_label, mode_endpoints
 from cgtp_data.synth.map_writer import write_map_xml
 from cgtp_data.synth.observe import boxes_overlap, csv_text, observe, timestamps, track_ids, write_atomic
 from cgtp_data.synth.road_network import MapSize, SynthMap, cached_map
@@ -192,16 +184,10 @@ def _generate_hidden(
         for g, (j, design) in enumerate(group):
             attempt[j] += 1
             nogo, go = results[2 * g], results[2 * g + 1]
-            if not same_until_decision(design, nogo, go):
-                log.warning("scene %s attempt %d: the branches differ before the decision; redrawn",
-                            items[j][0], attempt[j] - 1)
-                pending.append(j)
-                continue
-            if any(is_junction(smap, r) != design.junction or not branch_ok(smap, design, r, goes)
-                   for r, goes in ((nogo, False), (go, True))):
-                pending.append(j)
-                continue
-            if not modes_separated(mode_endpoints(nogo, go)):
+            failure = check_branches(smap, design, nogo, go)
+            if failure is not None:
+                if failure.startswith("the branches differ"):  # a determinism bug, not a bad draw
+                    log.warning("scene %s attempt %d: %s; redrawn", items[j][0], attempt[j] - 1, failure)
                 pending.append(j)
                 continue
             length = np.array([sp.length for sp in design.specs])

@@ -56,6 +56,7 @@ from cgtp_data.synth.scenarios import (
     _same_lane,
     _spec,
     first_step,
+    is_junction,
 )
 from cgtp_data.synth.simulator import DT_S, MOBIL_EVERY, SimResult, VehicleSpec
 from cgtp_data.types import NDArrayF64
@@ -66,15 +67,20 @@ MIN_DECISION_DELAY_STEPS: Final = 3
 """The decision comes at least 0.3 s after the last observed step."""
 LANE_CHANGE_DECISION_STEP: Final = 25
 """Cut-in and highway-merge decisions: 2.5 s (lane changes are checked every ``MOBIL_EVERY`` steps)."""
-JUNCTION_DECISION_STEPS: Final = (22, 26)
-"""Junction decisions: a step drawn uniformly in [22, 26] (2.2 to 2.6 s)."""
+JUNCTION_DECISION_STEPS: Final = (22, 24)
+"""Junction decisions: a step drawn uniformly in [22, 24] (2.2 to 2.4 s)."""
 OBSERVABLE_WEIGHT: Final = 1.5
 P_MIN: Final = 0.1
 P_MAX: Final = 0.9
 MIN_MODE_SEPARATION_M: Final = 2.0
 """A's and B's endpoints must each differ by at least this between the two branches."""
 A_BRAKES_MPS2: Final = -0.5
-"""A "brakes" when its acceleration after the decision falls below this."""
+"""A "brakes" when its acceleration after the decision falls below this (checked when B goes) ..."""
+A_REACTION_MPS2: Final = 0.5
+"""A brakes at least this much harder (m/s^2, minimum acceleration after the decision) when B goes."""
+A_KEEPS_GOING_MPS2: Final = -1.0
+"""... and "keeps going" when it stays above this (checked when B does not go: A may ease off a little
+before a junction, but does not brake)."""
 
 JOINT_MODES: Final[dict[InteractionKind, tuple[str, str]]] = {
     InteractionKind.CUT_IN: ("b-keeps-lane", "b-cuts-in"),
@@ -300,7 +306,7 @@ def _yielding_options(smap: SynthMap, kind: InteractionKind) -> list[_JunctionOp
 
 def _junction_conflict(smap: SynthMap, rng: np.random.Generator, kind: InteractionKind) -> Design | None:
     """A goes straight through an intersection; B, who must give way, reaches its yield line about
-    when it decides, with A 1.4 to 2.8 s from the conflict zone: B goes first (A brakes) or waits."""
+    when it decides, with A 1.9 to 2.4 s from the conflict zone: B goes first (A brakes) or waits."""
     options = _yielding_options(smap, kind)
     if not options:
         return None
@@ -310,9 +316,9 @@ def _junction_conflict(smap: SynthMap, rng: np.random.Generator, kind: Interacti
     t_d = k_d * DT_S
     v_a = float(rng.uniform(9.0, 13.0))
     v_b = float(rng.uniform(6.0, 10.0))
-    margin = float(rng.uniform(1.4, 2.8))  # A's time to the zone after the decision, undisturbed
+    margin = float(rng.uniform(1.9, 2.4))  # A's time to the zone after the decision, undisturbed
     t_a = t_d + margin
-    t_b = t_d + float(rng.uniform(-0.6, 0.4))
+    t_b = t_d + float(rng.uniform(0.3, 1.0))  # B would reach the zone soon after deciding, undisturbed
     turns_a, turns_b = [TurnDirection.NONE], [turn_b]
     placed_a = _place_before(smap, link_a, k_a, turns_a, rng, v_a, v_a + 1.5, c_a, rel.a0, t_a)
     placed_b = _place_before(smap, link_b, k_b, turns_b, rng, v_b, v_b + 2.0, c_b, rel.b0, t_b)
@@ -323,7 +329,7 @@ def _junction_conflict(smap: SynthMap, rng: np.random.Generator, kind: Interacti
               crit_gap_s=float(rng.uniform(4.0, 5.0)), hold_until_s=_hold_s(k_d))
     sa = _arc_of(smap, a.lanes, c_a)
     sb = _arc_of(smap, b.lanes, c_b)
-    hidden = _intention(rng, k_d, (margin - 2.1) / 0.7)
+    hidden = _intention(rng, k_d, (margin - 2.15) / 0.25)
     return Design(kind, True, [a, b], conflict_a=(sa + rel.a0, sa + rel.a1), conflict_b=(sb + rel.b0, sb + rel.b1),
                   b_connector=c_b, notes={"protect_m": 25.0}, hidden=hidden)
 
@@ -337,7 +343,7 @@ def branch_specs(design: Design, goes: bool) -> list[VehicleSpec]:
     if design.kind is InteractionKind.CUT_IN:
         b = b if goes else replace(b, mandatory_side=0)
     elif not design.junction:  # highway merge: ahead of A, or behind it
-        b = b if goes else replace(b, lc_ahead_of=-1, lc_behind_of=0, yield_to=0)
+        b = b if goes else replace(b, lc_ahead_of=-1, lc_behind_of=0, yield_to=0, wait_for=0)
     else:
         b = replace(b, go_before=0) if goes else replace(b, wait_for=0)
     return [design.specs[0], b, *design.specs[2:]]
@@ -354,6 +360,8 @@ def branch_ok(smap: SynthMap, design: Design, result: SimResult, goes: bool) -> 
     heading_a = result.heading[0, -1]
     ahead = float((result.xy[1, -1] - result.xy[0, -1]) @ np.array([math.cos(heading_a), math.sin(heading_a)]))
     lc = int(result.lc_start_step[1])
+    if not goes and a_min_after < A_KEEPS_GOING_MPS2:
+        return False  # A gives way only when B goes
     if design.kind is InteractionKind.CUT_IN:
         if not goes:
             return lc < 0 and not _same_lane(smap, lane_a_end, lane_b_end)
@@ -380,12 +388,58 @@ def branch_ok(smap: SynthMap, design: Design, result: SimResult, goes: bool) -> 
     return b_in >= 0 and (a_in < 0 or a_in > b_in) and a_min_after < A_BRAKES_MPS2
 
 
+def _zone_steps(design: Design, result: SimResult, agent: int) -> np.ndarray:
+    """(T,) bool: the agent's box is inside its conflict zone (front past the start, rear not past the end)."""
+    zone = design.conflict_a if agent == 0 else design.conflict_b
+    if zone is None:
+        raise ValueError("not a junction conflict design")
+    half = 0.5 * design.specs[agent].length
+    s = result.s[agent]
+    return np.asarray((s + half > zone[0]) & (s - half < zone[1]))
+
+
+def incoherent_conflict(design: Design, nogo: SimResult, go: SimResult) -> bool:
+    """Junction kinds: A keeping going (its no-go future) and B going (its go future) would both be in
+    the conflict zone at one step: the incoherent combination is a collision course."""
+    return bool((_zone_steps(design, nogo, 0) & _zone_steps(design, go, 1)).any())
+
+
 def same_until_decision(design: Design, nogo: SimResult, go: SimResult) -> bool:
     """Every vehicle's ground truth is identical in both branches up to and including the decision step."""
     if design.hidden is None:
         raise ValueError("same_until_decision: not a hidden-intention design")
     k = design.hidden.decision_step + 1
     return bool(np.array_equal(nogo.xy[:, :k], go.xy[:, :k]) and np.array_equal(nogo.heading[:, :k], go.heading[:, :k]))
+
+
+def check_branches(smap: SynthMap, design: Design, nogo: SimResult, go: SimResult) -> str | None:
+    """Every check of a hidden-intention attempt that does not need box overlaps; None when it passes,
+    else the first failure. The generator redraws an attempt that fails any.
+
+    1. the branches are identical up to and including the decision step;
+    2. each has the junction flag of the design and passes :func:`branch_ok`;
+    3. A reacts to B: after the decision, A brakes at least ``A_REACTION_MPS2`` harder when B goes;
+    4. A's and B's endpoints each differ by at least ``MIN_MODE_SEPARATION_M`` between the branches;
+    5. junction kinds: A keeping going and B going would share the conflict zone (:func:`incoherent_conflict`).
+    """
+    hidden = design.hidden
+    if hidden is None:
+        raise ValueError("check_branches: not a hidden-intention design")
+    if not same_until_decision(design, nogo, go):
+        return "the branches differ before the decision"
+    for result, goes in ((nogo, False), (go, True)):
+        if is_junction(smap, result) != design.junction:
+            return f"junction flag of the {'go' if goes else 'no-go'} branch"
+        if not branch_ok(smap, design, result, goes):
+            return f"the {'go' if goes else 'no-go'} branch misses its behaviour"
+    k = hidden.decision_step
+    if float(go.accel[0, k:].min()) > float(nogo.accel[0, k:].min()) - A_REACTION_MPS2:
+        return "A does not react to B"
+    if not modes_separated(mode_endpoints(nogo, go)):
+        return "mode endpoints too close"
+    if design.junction and design.kind is not InteractionKind.CUT_IN and not incoherent_conflict(design, nogo, go):
+        return "no conflict if both went"
+    return None
 
 
 def mode_endpoints(nogo: SimResult, go: SimResult) -> NDArrayF64:

@@ -62,7 +62,8 @@ class VehicleSpec:
         discretionary_lc: may change lanes for advantage.
         mandatory_side: +1 / -1: must change to the left / right neighbour after ``mandatory_after_s``.
         lc_ahead_of / lc_behind_of: a mandatory change only ends ahead of / behind this vehicle.
-        yield_to: vehicle to let pass at a highway merge (zipper order forced), or -1.
+        yield_to: vehicle to let pass at a highway merge (zipper order forced), or -1. In a
+            hidden-intention scene, the vehicle let pass does not follow the yielder meanwhile.
         hold_until_s: the *undecided* phase of a hidden-intention scene (``cgtp_data.synth.hidden``):
             before this time the vehicle changes no lane (not even off an acceleration lane), ignores
             ``yield_to`` and commits at no conflict zone (it approaches as if the gap were refused).
@@ -364,6 +365,8 @@ class Simulation:
         vo_i, ve_i = ev[po], ev[pe]
         gap = lon - so - 0.5 * (self.length[vo_i] + self.length[ve_i])
         valid = (lon > so) & (gap < LOOKAHEAD_M)
+        if self.any_hidden:  # a decided yielder (hidden intention) is not a leader of the one it lets pass
+            valid &= ~((self.yield_to[ve_i] == vo_i) & (self.t_s >= self.hold_until[ve_i]))
         vo = self.v[vo_i]
         s_star = self.s0[vo_i] + np.maximum(0.0, vo * self.T[vo_i] + vo * (vo - self.v[ve_i]) / self.sqrt_ab2[vo_i])
         term_pair = np.where(valid, (s_star / np.maximum(gap, 0.2)) ** 2, 0.0)
