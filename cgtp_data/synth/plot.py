@@ -150,34 +150,70 @@ def read_scene_tracks(csv_path: Path) -> tuple[list[PlotTrack], int]:
     return tracks, len(stamps)
 
 
+def _sidecar_row(out_dir: Path, scene_id: str) -> dict[str, object] | None:
+    sidecar = out_dir / SIDECAR_NAME
+    if not sidecar.is_file():
+        return None
+    import pyarrow.parquet as pq
+
+    table = pq.read_table(sidecar).to_pylist()
+    return next((r for r in table if r["scene_id"] == scene_id), None)
+
+
+def _draw_scene_of_dir(ax: object, out_dir: Path, scene_id: str, lanes: list[PlotLane], t_obs: int,
+                       margin_m: float = 25.0) -> None:
+    """One scene of a ``cgtp-synth`` folder onto ``ax``, titled with its sidecar facts."""
+    tracks, _ = read_scene_tracks(out_dir / DATA_DIR / f"{scene_id}.csv")
+    title = f"scene {scene_id}"
+    boxes: dict[str, tuple[float, float]] = {}
+    row = _sidecar_row(out_dir, scene_id)
+    if row is not None:
+        title += f": {row['interaction']}, {'junction' if row['is_junction'] else 'non-junction'}"
+        if row["near_miss"]:
+            title += ", near-miss"
+        if row.get("latent_decision") is not None:
+            title += f"\nhidden intention: {row['joint_mode']} (P(B goes) = {float(row['decision_probability']):.2f},"  # type: ignore[arg-type]
+            title += f" decided at {0.1 * int(row['decision_step']):.1f} s)"  # type: ignore[call-overload]
+        for tr in tracks:
+            if tr.role == "AGENT":
+                boxes[tr.track_id] = (row["agent_length_m"], row["agent_width_m"])  # type: ignore[assignment]
+            elif tr.role == "AV":
+                boxes[tr.track_id] = (row["av_length_m"], row["av_width_m"])  # type: ignore[assignment]
+    draw_scene(ax, lanes, tracks, t_obs, title=title, boxes=boxes, margin_m=margin_m)
+
+
 def plot_scene_dir(out_dir: Path, scene_id: str, png: Path, t_obs: int = 20, dpi: int = 130) -> Path:
-    """Render scene ``scene_id`` of a ``cgtp-synth`` folder into ``png``; returns the path."""
+    """Render scene ``scene_id`` of a ``cgtp-synth`` folder into ``png``; returns the path.
+
+    A scene written with ``--twins`` is drawn beside its twin (B not going on the left, going on the
+    right): the same observed past, two futures.
+    """
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    tracks, _ = read_scene_tracks(out_dir / DATA_DIR / f"{scene_id}.csv")
     lanes = read_map_lanes(out_dir / MAP_DIR / SYNTH_MAP_FILE)
-    title = f"scene {scene_id}"
-    boxes: dict[str, tuple[float, float]] = {}
-    sidecar = out_dir / SIDECAR_NAME
-    if sidecar.is_file():
-        import pyarrow.parquet as pq
-
-        table = pq.read_table(sidecar).to_pylist()
-        row = next((r for r in table if r["scene_id"] == scene_id), None)
-        if row is not None:
-            title += f": {row['interaction']}, {'junction' if row['is_junction'] else 'non-junction'}"
-            if row["near_miss"]:
-                title += ", near-miss"
-            for tr in tracks:
-                if tr.role == "AGENT":
-                    boxes[tr.track_id] = (row["agent_length_m"], row["agent_width_m"])
-                elif tr.role == "AV":
-                    boxes[tr.track_id] = (row["av_length_m"], row["av_width_m"])
-    fig, ax = plt.subplots(figsize=(7.0, 7.0))
-    draw_scene(ax, lanes, tracks, t_obs, title=title, boxes=boxes)
+    if not (out_dir / DATA_DIR / f"{scene_id}.csv").is_file():
+        raise RawDataError(f"{out_dir / DATA_DIR / f'{scene_id}.csv'}: scene file not found")
+    row = _sidecar_row(out_dir, scene_id)
+    twin = row.get("twin_scene_id") if row is not None else None
+    if twin is not None:
+        pair = [scene_id, str(twin)] if not row["latent_decision"] else [str(twin), scene_id]  # type: ignore[index]
+        fig, axes = plt.subplots(1, 2, figsize=(13.0, 6.8))
+        for ax, sid in zip(axes, pair, strict=True):
+            _draw_scene_of_dir(ax, out_dir, sid, lanes, t_obs, margin_m=12.0)
+        # one view for both panels: the union of their extents
+        x0, x1 = min(ax.get_xlim()[0] for ax in axes), max(ax.get_xlim()[1] for ax in axes)
+        y0, y1 = min(ax.get_ylim()[0] for ax in axes), max(ax.get_ylim()[1] for ax in axes)
+        for ax in axes:
+            ax.set_xlim(x0, x1)
+            ax.set_ylim(y0, y1)
+        fig.suptitle(f"twin scenes {pair[0]} and {pair[1]}: identical observed rows, B's decision after the "
+                     "observation window", fontsize=10)
+    else:
+        fig, ax = plt.subplots(figsize=(7.0, 7.0))
+        _draw_scene_of_dir(ax, out_dir, scene_id, lanes, t_obs)
     fig.tight_layout()
     png.parent.mkdir(parents=True, exist_ok=True)
     tmp = png.with_name(png.name + ".tmp.png")

@@ -28,9 +28,12 @@ from cgtp_data.cli.synth import main
         (["--scenes", "2", "--bogus"], "unrecognized arguments"),
         (["--plot", "1"], "--plot needs --png"),
         (["--scenes", "2", "--png", "x.png"], "--png is only used with --plot"),
+        (["--scenes", "2", "--twins"], "--twins needs a hidden-intention --kind"),
+        (["--scenes", "2", "--kind", "hidden-left-turn", "--junction-ratio", "0.2"], "only at junctions"),
     ],
     ids=["zero-scenes", "negative-scenes", "zero-jobs", "ratio-range", "left-turn-ratio", "negative-seed",
-         "bad-kind", "bad-map-size", "non-int", "no-scenes", "unknown-flag", "plot-without-png", "png-alone"],
+         "bad-kind", "bad-map-size", "non-int", "no-scenes", "unknown-flag", "plot-without-png", "png-alone",
+         "twins-classic-kind", "hidden-left-turn-ratio"],
 )
 def test_bad_usage_exits_2(tmp_path: Path, capsys: pytest.CaptureFixture[str], args: list[str], message: str) -> None:
     assert main(["--out", str(tmp_path / "o"), *args]) == 2
@@ -59,3 +62,23 @@ def test_cli_smoke_and_plot(tmp_path: Path) -> None:
     assert main(["--plot", "2", "--out", str(out), "--png", str(png)]) == 0
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert main(["--plot", "99", "--out", str(out), "--png", str(png)]) == 2
+
+
+@pytest.mark.integration
+def test_cli_twins_of_a_hidden_kind(tmp_path: Path) -> None:
+    import pyarrow.parquet as pq
+
+    out = tmp_path / "out"
+    run = subprocess.run(
+        [sys.executable, "-m", "cgtp_data.cli.synth", "--out", str(out), "--scenes", "2", "--seed", "4",
+         "--kind", "hidden-cut-in", "--twins", "--first-id", "10"],
+        capture_output=True, text=True, check=False,
+    )
+    assert run.returncode == 0, run.stderr
+    assert "4 scenes" in run.stdout and "hidden-cut-in 4" in run.stdout and "B goes in 2 of 4" in run.stdout
+    assert sorted(p.name for p in (out / "data").iterdir()) == ["10.csv", "11.csv", "12.csv", "13.csv"]
+    rows = pq.read_table(out / "synthetic_scenes.parquet").to_pylist()
+    assert [(r["scene_id"], r["latent_decision"], r["twin_scene_id"]) for r in rows] == [
+        ("10", False, "11"), ("11", True, "10"), ("12", False, "13"), ("13", True, "12")]
+    png = tmp_path / "twin.png"
+    assert main(["--plot", "11", "--out", str(out), "--png", str(png)]) == 0
