@@ -139,3 +139,46 @@ def test_absent_sidecar(tmp_path: Path) -> None:
     adapter = SyntheticAdapter(_options(root))
     with pytest.raises(RawDataError, match="sidecar table not found"):
         adapter.load_scene(adapter.list_sources()[0])
+
+
+def _hidden_sidecar(**override: list[Any]) -> dict[str, list[Any]]:
+    """Scene 1 with hidden-intention labels (B goes, p 0.3), scene 2 a classic scene (nulls)."""
+    rows: dict[str, list[Any]] = _sidecar_rows(SCENES)
+    ends = [[[1.0, 2.0], [3.0, 4.0]], [[5.0, 6.0], [7.0, 8.0]]]
+    rows.update(latent_decision=[True, None], decision_probability=[0.3, None], joint_mode=["b-cuts-in", None],
+                decision_step=[25, None], mode_endpoints_xy=[ends, None], twin_scene_id=[None, None])
+    rows.update(override)
+    return rows
+
+
+@pytest.mark.unit
+def test_hidden_intention_labels_reach_the_scene(tmp_path: Path) -> None:
+    root = _write_synth(tmp_path, sidecar=_hidden_sidecar())
+    adapter = SyntheticAdapter(_options(root))
+    first, second = (adapter.load_scene(s) for s in adapter.list_sources())
+    assert first.intention is not None and second.intention is None
+    assert (first.intention.latent_decision, first.intention.decision_probability, first.intention.joint_mode) == (
+        True, 0.3, "b-cuts-in")
+    assert first.intention.mode_endpoints_xy.tolist() == [[[1.0, 2.0], [3.0, 4.0]], [[5.0, 6.0], [7.0, 8.0]]]
+    # labels are labels: a test split has none
+    test = SyntheticAdapter(_options(root, split="test"))
+    assert test.load_scene(test.list_sources()[0]).intention is None
+
+
+BAD_HIDDEN = [
+    ("decision-without-probability", {"decision_probability": [None, None]}, "has a latent decision but no"),
+    ("probability-one", {"decision_probability": [1.0, None]}, "outside (0, 1)"),
+    ("endpoints-nan", {"mode_endpoints_xy": [[[[1.0, float("nan")], [3.0, 4.0]], [[5.0, 6.0], [7.0, 8.0]]], None]},
+     "non-finite values"),
+    ("endpoints-bad-shape", {"mode_endpoints_xy": [[[[1.0, 2.0]], [[3.0, 4.0]]], None]}, "does not match its schema"),
+]
+
+
+@pytest.mark.unit
+@pytest.mark.parametrize(("override", "words"), [c[1:] for c in BAD_HIDDEN], ids=[c[0] for c in BAD_HIDDEN])
+def test_bad_hidden_labels(tmp_path: Path, override: dict[str, list[Any]], words: str) -> None:
+    root = _write_synth(tmp_path, sidecar=_hidden_sidecar(**override))
+    adapter = SyntheticAdapter(_options(root))
+    with pytest.raises(RawDataError) as info:
+        adapter.load_scene(adapter.list_sources()[0])
+    assert SIDECAR_NAME in str(info.value) and words in str(info.value)
