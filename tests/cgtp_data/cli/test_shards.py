@@ -16,6 +16,7 @@ import pytest
 
 from cgtp_data.cli.shards import main
 from cgtp_data.store.reader import FeatureStore
+from cgtp_data.store.schema import SCHEMA_VERSION
 from tests.cgtp_data.store.shards_store import ERRORS, build_store
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
@@ -53,8 +54,9 @@ def test_ls_lists_shards_with_rows_bytes_and_row_groups(store: Path) -> None:
 def test_info_shows_the_manifest_in_human_form(store: Path) -> None:
     code, text = run("info", str(store))
     assert code == 0
-    for needle in ("dataset           synthetic", "schema version    1", "config hash       shards-test-0001",
-                   "samples           7", "errors            3 in 1 file(s)", "bytes per sample", "K 1200",
+    for needle in ("dataset           synthetic", f"schema version    {SCHEMA_VERSION}",
+                   "config hash       shards-test-0001", "samples           7", "errors            3 in 1 file(s)",
+                   "bytes per sample", "K 1200",
                    "features.t_obs = 20", "created (UTC)     2024-01-01"):
         assert needle in text, needle
     info = run_json("info", str(store))
