@@ -15,10 +15,12 @@ from pathlib import Path
 from typing import Any, Final
 
 from cgtp_data.errors import ConfigError
+from cgtp_data.resources import pipelines_dir
 from cgtp_data.store.schema import StoreDims
 
-PIPELINES_DIR: Final = Path(__file__).resolve().parent.parent / "pipelines"
-"""Where the declarative configs live in a source checkout; also shipped as package data."""
+PIPELINES_DIR: Final = pipelines_dir()
+"""The default configs of this installation: ``pipelines/`` of a checkout, package data of a wheel
+(see :mod:`cgtp_data.resources`)."""
 
 
 @dataclass(frozen=True)

@@ -20,8 +20,11 @@ from pathlib import Path
 from typing import Any, Final
 
 from cgtp_data.errors import ConfigError
+from cgtp_data.resources import pipelines_dir
 
-PIPELINES_DIR: Final = Path(__file__).resolve().parent.parent / "pipelines"
+# The train configs sit beside the preprocessing ones in the one shared ``pipelines/`` folder, shipped
+# as package data by cgtp_data.resources: importing it (a data-file locator, no data logic) keeps one copy.
+PIPELINES_DIR: Final = pipelines_dir()
 DEFAULT_TRAIN_CONFIG: Final = PIPELINES_DIR / "train_cgtp.toml"
 
 

@@ -35,8 +35,8 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-import cgtp_data
 from cgtp_data.errors import CgtpError
+from cgtp_data.resources import data_schemas_dir
 from cgtp_data.store.errors_table import ERROR_SCHEMA
 from cgtp_data.store.manifest import Manifest, ShardEntry, read_manifest
 from cgtp_data.store.schema import (
@@ -57,8 +57,9 @@ from cgtp_data.store.writer import TMP_SUFFIX, file_sha256
 
 logger = logging.getLogger(__name__)
 
-DEFAULT_SCHEMA_DIR: Final = Path(cgtp_data.__file__).resolve().parent.parent / "data_schemas"
-"""``data_schemas/`` of a source checkout (the versioned schema snapshots)."""
+DEFAULT_SCHEMA_DIR: Final = data_schemas_dir()
+"""The versioned schema snapshots of this installation: ``data_schemas/`` of a checkout, package data of a
+wheel (see :mod:`cgtp_data.resources`)."""
 
 RowGroupCallback = Callable[[int], None]
 """Called with the number of rows after each row group is checked (progress bars)."""
