@@ -1,7 +1,10 @@
 """``cgtp-preprocess``: raw dataset files to a Parquet feature store (argument parsing only).
 
 Everything happens in :func:`cgtp_data.pipeline.run_preprocess`; this module turns argv into a
-:class:`~cgtp_data.pipeline.PreprocessRequest` and the summary into text and an exit code.
+:class:`~cgtp_data.pipeline.PreprocessRequest` and the summary into text (or JSON) and an exit code:
+0 ok; 1 the store holds no sample (every source failed) or more failures than ``--max-failures``;
+2 bad usage (no sources in ``--raw-dir``, a refused store); 130 / 143 interrupted by SIGINT / SIGTERM
+(rerun the same command to resume).
 """
 
 from __future__ import annotations
@@ -12,13 +15,29 @@ import logging
 import sys
 from pathlib import Path
 
-from cgtp_data.cli._common import EXIT_FAILURES, EXIT_OK, EXIT_USAGE, setup_logging
+from cgtp_data.cli._common import (
+    EXIT_FAILURES,
+    EXIT_OK,
+    HelpFormatter,
+    add_common_flags,
+    add_hidden_alias,
+    add_json_flag,
+    add_progress_flag,
+    error,
+    print_json,
+    progress_enabled,
+    run_cli,
+    setup_logging,
+    warn,
+)
 from cgtp_data.config import default_config_path, load_preprocess_config, with_overrides
 from cgtp_data.errors import CgtpError
 from cgtp_data.pipeline import PreprocessRequest, resolve_input_dirs, run_preprocess
 from cgtp_data.scene import DatasetName
 
-logger = logging.getLogger("cgtp-preprocess")
+PROG = "cgtp-preprocess"
+RESUME_HINT = "rerun the same command to resume"
+logger = logging.getLogger(PROG)
 
 
 def _positive_int(text: str) -> int:
@@ -41,51 +60,77 @@ def _non_negative_int(text: str) -> int:
     return value
 
 
+def default_splits() -> str:
+    """``argoverse train, ...``: each dataset's default split, read from its shipped config."""
+    parts = []
+    for dataset in DatasetName:
+        try:
+            parts.append(f"{dataset.value} {load_preprocess_config(default_config_path(dataset.value)).split}")
+        except CgtpError:
+            parts.append(f"{dataset.value} ?")
+    return ", ".join(parts)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
-        prog="cgtp-preprocess",
+        prog=PROG,
         description=(
             "Turn raw scenes into a versioned Parquet feature store (one sample per interacting pair). "
-            "Reruns with the same config resume; scenes that cannot make a sample go to the store's error "
-            "table. With no --raw-dir, argoverse and synthetic run on the built-in synthetic sample."
+            "Reruns with the same config resume, also after Ctrl-C; scenes that cannot make a sample go to "
+            "the store's error table. With no --raw-dir, argoverse and synthetic run on the built-in synthetic "
+            "sample (said in the summary and recorded in the manifest)."
         ),
+        epilog="Exit codes: 0 ok; 1 no sample written, or failures beyond --max-failures; 2 bad usage or a "
+               "refused store; 130/143 interrupted by SIGINT/SIGTERM (rerun the same command to resume).",
         allow_abbrev=False,
+        formatter_class=HelpFormatter,
     )
     parser.add_argument("--dataset", required=True, choices=[d.value for d in DatasetName],
                         help="dataset adapter that reads --raw-dir (required)")
     parser.add_argument("--raw-dir", type=Path, default=None,
                         help="dataset root (e.g. an Argoverse 1 'train/data' folder of CSVs); default: the "
-                             "built-in sample (argoverse, synthetic only)")
+                             "built-in synthetic sample (argoverse, synthetic only)")
     parser.add_argument("--map-dir", type=Path, default=None,
                         help="folder of the maps (Argoverse 1: pruned_argoverse_<CITY>_<ID>_vector_map.xml); "
-                             "default: the adapter's own default (the built-in sample's map with no --raw-dir)")
+                             "needs --raw-dir; default: the adapter's own (Argoverse 1: --raw-dir itself)")
     parser.add_argument("--split", choices=["train", "val", "test"], default=None,
-                        help="split written into the samples ('test': no labels); default: the config's split")
-    parser.add_argument("--out", type=Path, required=True,
+                        help="split written into the samples ('test': no labels); default: the config's split, "
+                             f"which is {default_splits()}")
+    parser.add_argument("--out", type=Path, required=True, metavar="STORE",
                         help="feature store directory, created or resumed (required)")
-    parser.add_argument("-j", "--jobs", type=_positive_int, default=1, help="worker processes (joblib); default: 1")
+    parser.add_argument("-j", "--jobs", type=_positive_int, default=1, help="worker processes (joblib)")
+    add_hidden_alias(parser, "--num-workers", dest="jobs", type=_positive_int)
     parser.add_argument("--config", type=Path, default=None,
-                        help="preprocessing config TOML; default: pipelines/<dataset>.toml")
-    parser.add_argument("--limit", type=_non_negative_int, default=None,
-                        help="process only the first N sources in sorted order (default: all)")
+                        help="preprocessing config TOML; default: the shipped pipelines/<dataset>.toml")
+    parser.add_argument("--limit", type=_positive_int, default=None,
+                        help="process only the first N sources in sorted order; default: all")
     parser.add_argument("--overwrite", action="store_true",
                         help="replace an existing store written with another config or source list; default: refuse")
-    parser.add_argument("--no-map", action="store_true",
-                        help="ignore maps: every agent gets the straight virtual lane (flagged lane_fallback); "
-                             "default: use maps")
+    parser.add_argument("--map", action=argparse.BooleanOptionalAction, default=None,
+                        help="--no-map ignores maps: every agent gets the straight virtual lane (flagged "
+                             "lane_fallback); default: the config's features.use_map (true in every shipped config)")
     parser.add_argument("--max-failures", type=_non_negative_int, default=None,
                         help="exit 1 when the store's error table has more rows than this; default: any number "
-                             "is tolerated")
-    parser.add_argument("--no-progress", action="store_true", help="no progress bar; default: a tqdm bar on stderr")
-    parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
+                             "is tolerated, as long as one sample was written")
+    add_progress_flag(parser)
+    add_json_flag(parser)
+    add_common_flags(parser)
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Entry point; returns 0 (ok), 1 (failures beyond --max-failures) or 2 (bad usage or refused store)."""
+    """Entry point; see the module docstring for the exit codes."""
     parser = build_parser()
     args = parser.parse_args(argv)  # unknown flags: argparse prints usage and exits 2
-    setup_logging(args.verbose)
+    setup_logging(args.verbose, args.quiet)
+    return run_cli(PROG, lambda: _run(parser, args), hint=RESUME_HINT)
+
+
+def _run(parser: argparse.ArgumentParser, args: argparse.Namespace) -> int:
+    if args.map_dir is not None and args.raw_dir is None:
+        return error(PROG, f"--map-dir {args.map_dir} needs --raw-dir: the built-in sample brings its own map")
+    if args.map_dir is not None and args.map is False:
+        warn(PROG, f"--no-map wins: the maps in --map-dir {args.map_dir} are not read")
     try:
         cfg = load_preprocess_config(args.config or default_config_path(args.dataset))
         if cfg.dataset != args.dataset:
@@ -93,8 +138,8 @@ def main(argv: list[str] | None = None) -> int:
         if args.split is not None:
             cfg = dataclasses.replace(cfg, split=args.split)
             cfg.validate()
-        if args.no_map:
-            cfg = with_overrides(cfg, use_map=False)
+        if args.map is not None:
+            cfg = with_overrides(cfg, use_map=args.map)
         raw_dir, map_dir = resolve_input_dirs(DatasetName(args.dataset), args.raw_dir, args.map_dir)
         summary = run_preprocess(
             PreprocessRequest(
@@ -105,19 +150,22 @@ def main(argv: list[str] | None = None) -> int:
                 num_workers=args.jobs,
                 limit=args.limit,
                 overwrite=args.overwrite,
-                progress=not args.no_progress,
+                progress=progress_enabled(args.progress, args.quiet),
+                builtin_sample=args.raw_dir is None,
             )
         )
     except CgtpError as exc:
-        sys.stderr.write(f"cgtp-preprocess: error: {exc}\n")
-        return EXIT_USAGE
-    print(summary.format())
+        return error(PROG, str(exc))
+    if args.json:
+        print_json(summary.to_dict())
+    else:
+        print(summary.format())
+    if summary.failed:
+        return error(PROG, f"{summary.failed}; see the reasons above, or cgtp-shards errors {summary.store}",
+                     EXIT_FAILURES)
     if args.max_failures is not None and summary.errors > args.max_failures:
-        sys.stderr.write(
-            f"cgtp-preprocess: {summary.errors} failures, more than --max-failures {args.max_failures}; "
-            f"see {summary.errors_dir}\n"
-        )
-        return EXIT_FAILURES
+        return error(PROG, f"{summary.errors} failures, more than --max-failures {args.max_failures}; see "
+                           f"{summary.errors_dir}", EXIT_FAILURES)
     return EXIT_OK
 
 

@@ -2,7 +2,11 @@
 
 Thin argparse over :mod:`cgtp_data.store.inspect`, :mod:`cgtp_data.store.validate`,
 :mod:`cgtp_data.store.stats` and :mod:`cgtp_data.viz`. Exit codes: 0 ok, 1 problems found (or a store
-that cannot be read), 2 bad usage (unknown flag, no such store, sample id or index).
+that cannot be read), 2 bad usage (unknown flag, no such store, sample id or index), 130 / 143
+interrupted, 141 stdout closed early (``| head``).
+
+The store is every subcommand's subject, so it is the positional ``STORE`` (``--shards STORE``, the
+spelling of ``cgtp-train`` and ``cgtp-eval``, is accepted too).
 """
 
 from __future__ import annotations
@@ -17,11 +21,23 @@ from typing import Any, TextIO
 
 from tqdm import tqdm
 
-from cgtp_data.cli._common import EXIT_FAILURES, EXIT_OK, EXIT_USAGE, setup_logging
+from cgtp_data.cli._common import (
+    EXIT_FAILURES,
+    EXIT_OK,
+    EXIT_USAGE,
+    HelpFormatter,
+    add_common_flags,
+    add_hidden_alias,
+    output_file_problem,
+    progress_enabled,
+    run_cli,
+    setup_logging,
+)
 from cgtp_data.errors import CgtpError
 from cgtp_data.store.inspect import (
     AgentSummary,
     errors_report,
+    format_bytes,
     list_shards,
     read_sample,
     sample_index,
@@ -37,14 +53,6 @@ class UsageError(Exception):
     """Bad command-line input detected after parsing (exit code 2)."""
 
 
-def _human_bytes(n: float) -> str:
-    for unit in ("B", "KiB", "MiB", "GiB", "TiB"):
-        if abs(n) < 1024 or unit == "TiB":
-            return f"{n:.0f} {unit}" if unit == "B" else f"{n:.1f} {unit}"
-        n /= 1024
-    return f"{n:.1f} TiB"
-
-
 def _dump_json(data: Any, out: TextIO) -> None:
     json.dump(data, out, indent=2, sort_keys=False, default=str)
     out.write("\n")
@@ -57,10 +65,10 @@ def _open(path: str) -> FeatureStore:
     return FeatureStore.open(p)
 
 
-def _progress(total: int, desc: str, enabled: bool | None) -> tqdm:
-    """A row progress bar on stderr; ``enabled`` None means only on a terminal."""
-    disable = None if enabled is None else not enabled
-    return tqdm(total=total, desc=desc, unit="rows", file=sys.stderr, disable=disable, leave=False)
+def _progress(total: int, desc: str, args: argparse.Namespace) -> tqdm:
+    """A row progress bar on stderr: ``--progress``/``--no-progress``, else only on a terminal (and not -q)."""
+    enabled = progress_enabled(args.progress, getattr(args, "quiet", 0))
+    return tqdm(total=total, desc=desc, unit="rows", file=sys.stderr, disable=not enabled, leave=False)
 
 
 # --------------------------------------------------------------------------- subcommands
@@ -74,13 +82,13 @@ def cmd_ls(args: argparse.Namespace, out: TextIO) -> int:
     out.write(f"{'shard':<{width}}  {'rows':>8}  {'bytes':>12}  {'size':>10}  {'row groups':>10}\n")
     for s in shards:
         flag = "" if s.on_disk else "  (missing on disk)"
-        out.write(f"{s.path:<{width}}  {s.num_rows:>8}  {s.num_bytes:>12}  {_human_bytes(s.num_bytes):>10}"
+        out.write(f"{s.path:<{width}}  {s.num_rows:>8}  {s.num_bytes:>12}  {format_bytes(s.num_bytes):>10}"
                   f"  {s.num_row_groups:>10}{flag}\n")
     rows = sum(s.num_rows for s in shards)
     size = sum(s.num_bytes for s in shards)
     groups = sum(s.num_row_groups for s in shards)
     label = f"total: {len(shards)} shard(s)"
-    out.write(f"{label:<{width}}  {rows:>8}  {size:>12}  {_human_bytes(size):>10}  {groups:>10}\n")
+    out.write(f"{label:<{width}}  {rows:>8}  {size:>12}  {format_bytes(size):>10}  {groups:>10}\n")
     return EXIT_OK
 
 
@@ -113,10 +121,10 @@ def cmd_info(args: argparse.Namespace, out: TextIO) -> int:
         ("samples", info.num_samples),
         ("errors", f"{info.num_errors} in {info.num_error_files} file(s)"),
         ("shards", info.num_shards),
-        ("shard bytes", f"{info.shard_bytes} ({_human_bytes(info.shard_bytes)})"),
-        ("size on disk", f"{info.size_on_disk_bytes} ({_human_bytes(info.size_on_disk_bytes)}, every file)"),
+        ("shard bytes", f"{info.shard_bytes} ({format_bytes(info.shard_bytes)})"),
+        ("size on disk", f"{info.size_on_disk_bytes} ({format_bytes(info.size_on_disk_bytes)}, every file)"),
         ("bytes per sample", "-" if info.bytes_per_sample is None
-         else f"{info.bytes_per_sample:.0f} ({_human_bytes(info.bytes_per_sample)})"),
+         else f"{info.bytes_per_sample:.0f} ({format_bytes(info.bytes_per_sample)})"),
         ("dims", f"T_obs {dims['t_obs']}, T_fut {dims['t_fut']}, O {dims['num_others']}, P {dims['num_lanes']},"
                  f" G {dims['goals_per_lane']} (K {dims['num_lanes'] * dims['goals_per_lane']}),"
                  f" spacing {dims['goal_spacing_m']} m"),
@@ -165,8 +173,10 @@ def _agent_lines(a: AgentSummary) -> list[str]:
     target = "-1 (no labels)" if a.goal_target_index < 0 else str(a.goal_target_index)
     return [
         f"agent {role} ({a.role}): track {a.track_id}, {a.object_type}",
-        f"  transform        origin {_xy(a.origin_world_xy, 3)} m world, rotation {a.rotation_rad:.4f} rad"
-        f" ({a.rotation_deg:.1f} deg), heading {a.heading_world_deg:.1f} deg",
+        f"  frame origin     {_xy(a.origin_world_xy, 3)} m world (the agent at the current step)",
+        f"  frame rotation   {a.rotation_rad:.4f} rad ({a.rotation_deg:.1f} deg): world to agent frame, turns the"
+        " heading onto +y",
+        f"  heading          {a.heading_world_deg:.1f} deg in world, counter-clockwise from +x (90 deg - rotation)",
         f"  box              {a.box_length_width_m[0]:.2f} x {a.box_length_width_m[1]:.2f} m"
         + (" (default for the type)" if a.box_is_default else ""),
         f"  speed            {a.speed_mps:.2f} m/s",
@@ -212,7 +222,7 @@ def cmd_validate(args: argparse.Namespace, out: TextIO) -> int:
         total = FeatureStore.open(path).num_samples
     except CgtpError:
         pass  # validate_store reports the manifest problem itself
-    bar = _progress(total, "validate", args.progress)
+    bar = _progress(total, "validate", args)
     try:
         report = validate_store(path, checksums=not args.no_checksums, content=not args.no_content,
                                 schema_dir=Path(args.schema_dir) if args.schema_dir else None,
@@ -280,16 +290,16 @@ def _stat_cell(value: float | None, digits: int, is_mean: bool) -> str:
 
 def cmd_stats(args: argparse.Namespace, out: TextIO) -> int:
     store = _open(args.store)
-    bar = _progress(store.num_samples, "stats", args.progress)
+    bar = _progress(store.num_samples, "stats", args)
     try:
         stats = store_stats(store, on_row_group=bar.update)
     finally:
         bar.close()
     written: list[Path] = []
-    if args.plot:
+    if args.plot_dir:
         from cgtp_data.viz.stats_plot import plot_store_stats
 
-        written = plot_store_stats(stats, Path(args.plot))
+        written = plot_store_stats(stats, Path(args.plot_dir))
     data = stats.to_dict()
     if args.json:
         data["plots"] = [str(p) for p in written]
@@ -324,6 +334,9 @@ def cmd_plot(args: argparse.Namespace, out: TextIO) -> int:
     from cgtp_data.viz.predictions import read_predictions
     from cgtp_data.viz.sample_plot import plot_sample
 
+    problem = output_file_problem(Path(args.out))
+    if problem:
+        raise UsageError(problem)
     store = _open(args.store)
     row, _ = _select(store, args)
     sample_id = str(row["sample_id"][0])
@@ -332,7 +345,7 @@ def cmd_plot(args: argparse.Namespace, out: TextIO) -> int:
         pred_path = Path(args.predictions)
         if not pred_path.is_file():
             raise UsageError(f"{pred_path}: no such predictions file")
-        predictions = read_predictions(pred_path, sample_id)
+        predictions = read_predictions(pred_path, sample_id)  # not Parquet, or lacks columns: exit 1
         if predictions is None:
             out.write(f"note: {pred_path} has no row for {sample_id}; drawing without predictions\n")
     path = plot_sample(row, store.dims, Path(args.out), predictions)
@@ -345,24 +358,29 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="cgtp-shards",
         description="Inspect, validate and plot a CGTP feature store (a directory with manifest.json).",
-        epilog="Exit codes: 0 ok, 1 problems found or unreadable store, 2 bad usage.",
+        epilog="Exit codes: 0 ok, 1 problems found or unreadable store, 2 bad usage, 130/143 interrupted, "
+               "141 stdout closed early. -v, -q and --version work before or after the subcommand.",
+        formatter_class=HelpFormatter,
     )
-    parser.add_argument("-v", "--verbose", action="store_true", help="debug logging on stderr (default: off)")
+    add_common_flags(parser)
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
     def add(name: str, help_text: str, fn: Callable[[argparse.Namespace, TextIO], int],
             json_flag: bool = True) -> argparse.ArgumentParser:
-        p = sub.add_parser(name, help=help_text, description=help_text)
-        p.add_argument("store", metavar="STORE", help="feature store directory")
+        p = sub.add_parser(name, help=help_text, description=help_text, formatter_class=HelpFormatter)
+        p.add_argument("store", nargs="?", metavar="STORE", help="feature store directory (or --shards STORE)")
+        add_hidden_alias(p, "--shards", dest="shards_flag", metavar="STORE")
         if json_flag:
             p.add_argument("--json", action="store_true", help="machine-readable JSON on stdout (default: text)")
+        add_common_flags(p, in_subcommand=True)
         p.set_defaults(fn=fn)
         return p
 
     add("ls", "List the shards with rows, bytes and row groups.", cmd_ls)
     add("info", "The manifest in human form: dataset, split, schema, config and hash, counts, sizes.", cmd_info)
 
-    p = add("show", "One sample decoded into named fields with shapes and summary values.", cmd_show)
+    p = add("show", "One sample decoded into named fields with shapes and summary values; its first line is"
+            " the sample id (`show STORE --index 0` gives the first).", cmd_show)
     p.add_argument("sample_id", nargs="?", metavar="SAMPLE_ID", help="the sample's id (or use --index)")
     p.add_argument("--index", type=int, metavar="N", help="global row index instead of an id (negative from the end)")
     p.add_argument("--no-fields", action="store_true", help="omit the per-field table (default: shown)")
@@ -373,7 +391,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-content", action="store_true",
                    help="skip decoding the rows (finite, labels, unique ids) (default: checked)")
     p.add_argument("--schema-dir", metavar="DIR",
-                   help="folder of schema snapshots (default: data_schemas/ of the source checkout)")
+                   help="folder of schema snapshots (default: the data_schemas/ this installation ships)")
     p.add_argument("--max-problems", type=int, default=0, metavar="N",
                    help="print at most N problems in text mode, 0 for all (default: 0); --json lists all")
     p.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None,
@@ -384,19 +402,35 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = add("stats", "Distributions over the store for A and B: agents, lanes, goals, fallback rate, future"
             " length and speed, endpoint to nearest candidate.", cmd_stats)
-    p.add_argument("--plot", metavar="DIR", help="also write one histogram PNG per metric into DIR (default: none)")
+    p.add_argument("--plot-dir", metavar="DIR",
+                   help="also write one histogram PNG per metric into DIR (default: none)")
+    add_hidden_alias(p, "--plot", dest="plot_dir", metavar="DIR")
     p.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None,
                    help="progress bar on stderr (default: only on a terminal)")
 
     p = add("plot", "Draw one sample in A's frame and in B's frame side by side, as PNG.", cmd_plot,
             json_flag=False)
-    p.add_argument("sample_id", nargs="?", metavar="SAMPLE_ID", help="the sample's id (or use --index)")
+    p.add_argument("sample_id", nargs="?", metavar="SAMPLE_ID",
+                   help="the sample's id (or use --index; `cgtp-shards show STORE --index N` prints ids)")
     p.add_argument("--index", type=int, metavar="N", help="global row index instead of an id")
     p.add_argument("--out", required=True, metavar="PNG", help="output image path (required)")
     p.add_argument("--predictions", metavar="FILE",
-                   help="Parquet of predicted pairs from cgtp-eval (sample_id, traj_a, traj_b, score[, valid])"
+                   help="predictions.parquet of cgtp-eval (sample_id, traj_a, traj_b, score[, valid])"
                         " to overlay, shaded by score (default: none)")
     return parser
+
+
+def _resolve_store(args: argparse.Namespace) -> None:
+    """The store from ``STORE`` or ``--shards STORE`` (then a lone positional is the sample id)."""
+    flag = getattr(args, "shards_flag", None)
+    if flag is not None:
+        if args.store is not None:
+            if not hasattr(args, "sample_id") or args.sample_id is not None:
+                raise UsageError(f"two stores given: {args.store} and --shards {flag}")
+            args.sample_id = args.store
+        args.store = flag
+    if args.store is None:
+        raise UsageError("give the store: cgtp-shards COMMAND STORE")
 
 
 def main(argv: Sequence[str] | None = None, out: TextIO | None = None) -> int:
@@ -406,9 +440,14 @@ def main(argv: Sequence[str] | None = None, out: TextIO | None = None) -> int:
         args = parser.parse_args(list(argv) if argv is not None else None)
     except SystemExit as exc:
         return int(exc.code) if isinstance(exc.code, int) else EXIT_USAGE
-    setup_logging(args.verbose)
+    setup_logging(args.verbose, args.quiet)
     stream = out if out is not None else sys.stdout
+    return run_cli(f"cgtp-shards {args.command}", lambda: _dispatch(args, stream))
+
+
+def _dispatch(args: argparse.Namespace, stream: TextIO) -> int:
     try:
+        _resolve_store(args)
         return int(args.fn(args, stream))
     except UsageError as exc:
         sys.stderr.write(f"cgtp-shards {args.command}: {exc}\n")

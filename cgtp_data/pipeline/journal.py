@@ -19,7 +19,7 @@ from collections.abc import Iterator
 from dataclasses import asdict, dataclass, field
 from datetime import UTC, datetime
 from pathlib import Path
-from typing import Final
+from typing import Any, Final
 
 import cgtp_data
 from cgtp_data.config import PreprocessConfig
@@ -190,8 +190,10 @@ def wipe_store(out: Path) -> None:
 
 
 def prepare_store(out: Path, config: PreprocessConfig, config_hash: str, num_sources: int,
-                  overwrite: bool) -> Manifest:
+                  overwrite: bool, source: dict[str, Any] | None = None) -> Manifest:
     """Create the store, or check that an existing one may be resumed with this config.
+
+    ``source`` (where the scenes come from, see ``Manifest.source``) is recorded in a new manifest.
 
     Raises:
         ConfigMismatchError: an existing store has another config hash, dataset, split or source count,
@@ -226,6 +228,7 @@ def prepare_store(out: Path, config: PreprocessConfig, config_hash: str, num_sou
                             config.features.store_dims())
     manifest.created_utc = manifest.updated_utc = _utc_now()
     manifest.source_count = num_sources
+    manifest.source = dict(source or {})
     write_manifest(out, manifest)
     return manifest
 

@@ -5,6 +5,7 @@ See the package docstring for the data flow, determinism and resume rules.
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import threading
 import time
@@ -17,7 +18,7 @@ from typing import Any
 import cgtp_data
 from cgtp_data.config import PreprocessConfig
 from cgtp_data.datasets.base import AdapterOptions, DatasetAdapter, SceneSource, adapter_class
-from cgtp_data.errors import ConfigError, StoreError
+from cgtp_data.errors import ConfigError, RawDataError, StoreError
 from cgtp_data.pipeline.chunks import (
     LIVE_INTERVAL_S,
     ChunkResult,
@@ -37,7 +38,12 @@ from cgtp_data.pipeline.journal import (
     refresh_manifest,
 )
 from cgtp_data.scene import DatasetName
+from cgtp_data.store.inspect import ErrorGroup, format_bytes, group_errors
 from cgtp_data.store.manifest import MANIFEST_NAME, PROGRESS_DIR
+from cgtp_data.store.reader import FeatureStore
+
+TOP_ERROR_GROUPS = 3
+"""The summary names this many of the most common failure reasons, with one example each."""
 
 logger = logging.getLogger(__name__)
 
@@ -55,6 +61,8 @@ class PreprocessRequest:
         progress: show a tqdm progress bar on stderr.
         adapter_cls: override the registry's adapter (tests, custom datasets).
         featurize: override the feature function (tests).
+        builtin_sample: ``raw_dir`` is the built-in synthetic sample (no ``--raw-dir``); recorded in the
+            manifest's ``source`` and said in the summary's first line.
     """
 
     config: PreprocessConfig
@@ -67,6 +75,13 @@ class PreprocessRequest:
     progress: bool = False
     adapter_cls: type[DatasetAdapter] | None = None
     featurize: Featurize | None = None
+    builtin_sample: bool = False
+
+    def source(self) -> dict[str, Any]:
+        """What the manifest records as the store's source: the folders read and whether they are the
+        built-in synthetic sample (whatever ``dataset`` the store is labelled with)."""
+        return {"builtin_sample": self.builtin_sample, "raw_dir": str(self.raw_dir),
+                "map_dir": None if self.map_dir is None else str(self.map_dir)}
 
 
 @dataclass(frozen=True)
@@ -82,6 +97,8 @@ class PreprocessSummary:
         elapsed_s: wall time of this run. scenes_per_s: processed / elapsed. num_workers: -j.
         store_bytes: bytes of sample shards. bytes_per_sample: store_bytes / samples.
         peak_rss_bytes: largest peak RSS seen among workers. complete: every source is done.
+        top_errors: the most common failure reasons in the store (pattern, count, one example each).
+        builtin_sample: the source was the built-in synthetic sample, not a real ``--raw-dir``.
     """
 
     store: Path
@@ -103,6 +120,17 @@ class PreprocessSummary:
     store_bytes: int
     peak_rss_bytes: int
     complete: bool
+    top_errors: tuple[ErrorGroup, ...] = ()
+    builtin_sample: bool = False
+
+    @property
+    def failed(self) -> str | None:
+        """Why the run counts as failed (exit 1), or None: a store with no sample, however it came about
+        (every source failed, or every sample was dropped)."""
+        if self.samples == 0:
+            what = f"all {self.errors} source(s) failed" if self.errors else "no source made a sample"
+            return f"no samples in the store: {what}"
+        return None
 
     @property
     def scenes_per_s(self) -> float:
@@ -116,11 +144,19 @@ class PreprocessSummary:
     def bytes_per_sample(self) -> float:
         return self.store_bytes / self.samples if self.samples else 0.0
 
+    def to_dict(self) -> dict[str, Any]:
+        """The summary as JSON-ready data (``cgtp-preprocess --json``)."""
+        data = dataclasses.asdict(self)
+        data.update(store=str(self.store), manifest_path=str(self.manifest_path), errors_dir=str(self.errors_dir),
+                    scenes_per_s=self.scenes_per_s, bytes_per_sample=self.bytes_per_sample, failed=self.failed)
+        return data
+
     def format(self) -> str:
         """The one-screen text summary the CLI prints."""
-        mib = self.store_bytes / (1 << 20)
+        source = " (the built-in synthetic sample, not real data; give --raw-dir for a dataset)" \
+            if self.builtin_sample else ""
         lines = [
-            f"cgtp-preprocess: {self.dataset}/{self.split} -> {self.store}",
+            f"cgtp-preprocess: {self.dataset}/{self.split} -> {self.store}{source}",
             f"  scenes      {self.num_sources} in plan: {self.processed} processed now, "
             f"{self.skipped} already done (resumed){'' if self.complete else ', INCOMPLETE'}",
             f"  samples     {self.samples} in store ({self.samples_run} written now)",
@@ -128,11 +164,15 @@ class PreprocessSummary:
         ]
         for category, count in sorted(self.failures.items(), key=lambda kv: (-kv[1], kv[0])):
             lines.append(f"    {count:6d}  {category}")
+        if self.top_errors:
+            lines.append(f"  top reasons (of {self.errors}; all: cgtp-shards errors {self.store})")
+            for group in self.top_errors:
+                lines.append(f"    {group.count:6d}  {group.stage} / {group.error_type}: {group.example_reason}")
         lines += [
             f"  throughput  {self.scenes_per_s:.1f} scenes/s on {self.num_workers} worker(s)"
             f" ({self.scenes_per_s_per_worker:.1f} per worker), {self.elapsed_s:.1f} s",
-            f"  store       {mib:.2f} MiB in shards, {self.bytes_per_sample / 1000:.1f} kB/sample",
-            f"  peak RSS    {self.peak_rss_bytes / (1 << 20):.0f} MiB per worker (max)",
+            f"  store       {format_bytes(self.store_bytes)} in shards, {format_bytes(self.bytes_per_sample)}/sample",
+            f"  peak RSS    {format_bytes(self.peak_rss_bytes)} per worker (max)",
             f"  manifest    {self.manifest_path}",
             f"  errors      {self.errors_dir} (config {self.config_hash})",
         ]
@@ -252,6 +292,9 @@ def run_preprocess(request: PreprocessRequest, executor: Executor | None = None)
         min_history_points=cfg.features.min_history_points,
     )
     sources = list_sources(cls(options), request.limit)
+    if not sources:
+        raise RawDataError(f"{request.raw_dir}: no {cfg.dataset} scene sources there (the adapter found no input"
+                           " files); check --raw-dir and --dataset. Nothing was written")
     with StoreWriterLock(out):
         return _run_locked(request, out, cls, options, sources, config_hash, executor, start)
 
@@ -261,7 +304,7 @@ def _run_locked(request: PreprocessRequest, out: Path, cls: type[DatasetAdapter]
                 start: float) -> PreprocessSummary:
     """The body of :func:`run_preprocess`, run while this process holds the store's writer lock."""
     cfg = request.config
-    prepare_store(out, cfg, config_hash, len(sources), request.overwrite)
+    prepare_store(out, cfg, config_hash, len(sources), request.overwrite, source=request.source())
     chunks = plan_chunks(sources, cfg.store.rows_per_shard)
     tasks = [
         ChunkTask(out.resolve(), i, chunk, cfg, config_hash, cls, options, request.featurize)
@@ -283,6 +326,7 @@ def _run_locked(request: PreprocessRequest, out: Path, cls: type[DatasetAdapter]
     failures: Counter[str] = Counter()
     for j in journals:
         failures.update(j.failures)
+    top_errors = tuple(group_errors(FeatureStore(out).read_errors())[:TOP_ERROR_GROUPS]) if manifest.num_errors else ()
     return PreprocessSummary(
         store=out,
         manifest_path=out / MANIFEST_NAME,
@@ -303,6 +347,8 @@ def _run_locked(request: PreprocessRequest, out: Path, cls: type[DatasetAdapter]
         store_bytes=manifest.num_bytes,
         peak_rss_bytes=max((r.peak_rss_bytes for r in results), default=_peak_rss_bytes()),
         complete=complete,
+        top_errors=top_errors,
+        builtin_sample=request.builtin_sample,
     )
 
 

@@ -24,6 +24,16 @@ MAX_ERROR_EXAMPLES: Final = 3
 
 
 # --------------------------------------------------------------------------- ls
+
+def format_bytes(n: float) -> str:
+    """A byte count in binary units, the one form every CLI prints: ``512 B``, ``12.1 KiB``, ``3.5 MiB``."""
+    for unit in ("B", "KiB", "MiB", "GiB"):
+        if abs(n) < 1024:
+            return f"{n:.0f} {unit}" if unit == "B" else f"{n:.1f} {unit}"
+        n /= 1024
+    return f"{n:.1f} TiB"
+
+
 @dataclass(frozen=True)
 class ShardListing:
     """One shard as the manifest lists it, with whether its file is on disk.
@@ -70,6 +80,7 @@ class StoreInfo:
     updated_utc: str
     complete: bool
     source_count: int
+    source: dict[str, Any]
     num_shards: int
     num_samples: int
     num_error_files: int
@@ -103,6 +114,7 @@ def store_info(store: FeatureStore) -> StoreInfo:
         updated_utc=m.updated_utc,
         complete=m.complete,
         source_count=m.source_count,
+        source=dict(m.source),
         num_shards=len(m.shards),
         num_samples=n,
         num_error_files=len(m.error_shards),
@@ -406,6 +418,7 @@ def errors_report(store: FeatureStore) -> ErrorsReport:
 
 __all__ = [
     "AgentSummary",
+    "format_bytes",
     "ErrorGroup",
     "ErrorsReport",
     "FieldSummary",

@@ -57,6 +57,9 @@ class Manifest:
         created_utc / updated_utc: ISO 8601 times.
         num_errors: rows in the error table.
         complete: True once every source was processed.
+        source_count: sources in the run's plan.
+        source: where the scenes came from: ``builtin_sample`` (True for the built-in synthetic sample,
+            whatever ``dataset`` says), ``raw_dir`` and ``map_dir``; empty in stores written before it existed.
     """
 
     dataset: str
@@ -74,6 +77,7 @@ class Manifest:
     num_errors: int = 0
     complete: bool = False
     source_count: int = 0
+    source: dict[str, Any] = field(default_factory=dict)
 
     @property
     def num_samples(self) -> int:

@@ -36,10 +36,15 @@ def read_predictions(path: Path | str, sample_id: str) -> PredictedPairs | None:
     """The predicted pairs of ``sample_id`` in the file at ``path``, or None if it has no row for it.
 
     Raises:
-        SchemaMismatchError: a required column is missing, or the arrays do not have matching shapes.
+        SchemaMismatchError: not a Parquet file, a required column is missing, or the arrays do not have
+            matching shapes.
     """
     path = Path(path)
-    pf = pq.ParquetFile(path)
+    try:
+        pf = pq.ParquetFile(path)
+    except (pa.ArrowInvalid, OSError) as exc:
+        raise SchemaMismatchError(f"{path}: not a Parquet file ({exc}); --predictions wants the "
+                                  "predictions.parquet that cgtp-eval writes") from exc
     names = pf.schema_arrow.names
     missing = [c for c in REQUIRED_COLUMNS if c not in names]
     if missing:

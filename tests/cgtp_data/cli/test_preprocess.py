@@ -76,7 +76,7 @@ def test_every_bad_input_is_recorded_and_the_run_finishes(
     out = tmp_path / "store"
     assert main(_args(raw, maps, out)) == 0
     printed = capsys.readouterr().out
-    assert "failures    10 in store" in printed and "kB/sample" in printed and str(out) in printed
+    assert "failures    10 in store" in printed and "KiB/sample" in printed and str(out) in printed
     store = FeatureStore(out)
     assert len(store) == 5
     errors = {e["source_file"]: e for e in store.read_errors().to_pylist()}
@@ -120,7 +120,7 @@ def test_help_documents_every_flag(capsys: pytest.CaptureFixture[str]) -> None:
     assert exc.value.code == 0
     text = capsys.readouterr().out
     for flag in ("--dataset", "--raw-dir", "--map-dir", "--split", "--out", "-j", "--config", "--limit",
-                 "--overwrite", "--no-map", "--max-failures", "--no-progress"):
+                 "--overwrite", "--no-map", "--max-failures", "--no-progress", "--json", "--version", "-q"):
         assert flag in text
 
 

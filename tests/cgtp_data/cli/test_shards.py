@@ -139,7 +139,7 @@ def test_errors_are_grouped_by_reason_with_examples(store: Path) -> None:
 
 @pytest.mark.unit
 def test_stats_text_json_and_plots(store: Path, tmp_path: Path) -> None:
-    code, text = run("stats", str(store), "--plot", str(tmp_path / "plots"))
+    code, text = run("stats", str(store), "--plot-dir", str(tmp_path / "plots"))
     assert code == 0
     assert "lane fallback 14.3%" in text and "endpoint to nearest cand. (m)" in text and "p95" in text
     pngs = sorted((tmp_path / "plots").glob("stats_*.png"))
