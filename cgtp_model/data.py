@@ -203,6 +203,47 @@ def open_store(store: Path | str) -> StoreInfo:
     return StoreInfo(root=root, manifest=manifest, units=tuple(units))
 
 
+_DIM_NAMES: Final = (("t_obs", "T_obs"), ("t_fut", "T_fut"), ("num_others", "O"), ("num_lanes", "P"),
+                     ("goals_per_lane", "G"))
+"""Shape dims a model is built for, and their names in messages (as ``cgtp-shards info`` prints them)."""
+
+
+def dims_mismatch(model_dims: StoreDims, model_dataset: str, store: StoreInfo) -> str | None:
+    """Why ``store`` cannot feed a model built for ``model_dims``, in words, or None when it can.
+
+    Compares the shape dims (T_obs, T_fut, O, P, G), for example
+    ``"model: T_fut 30 (synthetic); store: T_fut 80 (waymo)"``. The goal spacing is not a shape: a
+    difference is logged as a warning, not refused.
+    """
+    differ = [(label, getattr(model_dims, key), getattr(store.dims, key)) for key, label in _DIM_NAMES
+              if getattr(model_dims, key) != getattr(store.dims, key)]
+    if model_dims.goal_spacing_m != store.dims.goal_spacing_m:
+        logger.warning("%s: goal spacing %s m, the model was trained with %s m (same shapes, other geometry)",
+                       store.root, store.dims.goal_spacing_m, model_dims.goal_spacing_m)
+    if not differ:
+        return None
+    model = ", ".join(f"{label} {m}" for label, m, _ in differ)
+    other = ", ".join(f"{label} {s}" for label, _, s in differ)
+    return f"model: {model} ({model_dataset}); store: {other} ({store.manifest.dataset})"
+
+
+def open_compatible_store(store: Path | str, model_dims: StoreDims, model_dataset: str, flag: str) -> StoreInfo:
+    """:func:`open_store`, then refuse a store whose dims do not fit the model (see :func:`dims_mismatch`).
+
+    Raises:
+        StoreError: not a readable store (the message names ``flag`` and the path).
+        SchemaMismatchError: the store's dims differ from the model's.
+    """
+    try:
+        info = open_store(store)
+    except StoreError as exc:
+        raise StoreError(f"{flag} {store}: {exc}") from exc
+    problem = dims_mismatch(model_dims, model_dataset, info)
+    if problem:
+        raise SchemaMismatchError(f"{flag} {store}: the store does not fit the model: {problem}")
+    return info
+
+
 def _read_columns(lane_ids: bool) -> list[str]:
     cols = list(TOP_READ_FIELDS)
     for agent in AGENT_COLUMNS:

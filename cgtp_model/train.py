@@ -5,7 +5,9 @@ Run directory layout::
     RUN_DIR/
       config.json            the whole RunConfig and the store identity of this run
       metrics.csv            one row per epoch (rewritten from the checkpoint's history, so a resumed
-                             run never duplicates or loses rows)
+                             run never duplicates or loses rows), plus a last ``epoch_complete = 0``
+                             row for the steps of an unfinished epoch (a run stopped by --max-steps
+                             or a signal); ``global_step`` in every row
       tensorboard/           event files (when tensorboard is installed)
       checkpoints/last.pt    latest state (epoch end, or every ``save_every_steps`` steps)
       checkpoints/best.pt    lowest validation loss (with --val-shards)
@@ -16,6 +18,15 @@ config as a dict, the store's schema version, config hash and dims, and the per-
 ``--resume`` restores all of it and, when the checkpoint was taken inside an epoch, replays that
 epoch's (deterministic) batch order and skips the batches already trained on, so the result equals
 an uninterrupted run.
+
+One run per folder (:func:`prepare_run_dir`): a folder that already holds a run (config.json,
+checkpoints, metrics.csv or tensorboard/) is refused unless ``resume`` (continue it; the config must
+match) or ``overwrite`` (delete those files first). This is the Lightning-free choice: no silent
+``version_N`` folders, and never two runs' checkpoints or event files in one folder.
+
+SIGINT and SIGTERM (:class:`StopSignals`) end the run after the current step with a resumable
+``last.pt``; the summary says which signal, and ``cgtp-train`` exits 130 / 143 telling how to resume.
+A second signal stops at once.
 
 DDP: under ``torchrun`` (``WORLD_SIZE`` > 1 in the environment) the process group is initialised from
 the environment, the loader splits row groups across ranks, uneven ends are handled with
@@ -32,6 +43,9 @@ import logging
 import math
 import os
 import random
+import shutil
+import signal
+import threading
 import time
 from collections.abc import Iterator
 from dataclasses import asdict, dataclass, field
@@ -45,7 +59,7 @@ from tqdm import tqdm
 
 from cgtp_data.errors import ConfigMismatchError, StoreError
 from cgtp_model.config import RunConfig
-from cgtp_model.data import PairBatch, StoreDataset, make_loader
+from cgtp_model.data import PairBatch, StoreDataset, make_loader, open_compatible_store
 from cgtp_model.infer import compute_metrics, run_inference
 from cgtp_model.losses import LossTerms, compute_losses
 from cgtp_model.model import TrainableModel, build_model
@@ -55,6 +69,11 @@ logger = logging.getLogger(__name__)
 CHECKPOINT_FORMAT: Final = "cgtp-checkpoint"
 CHECKPOINT_VERSION: Final = 1
 LOSS_NAMES: Final = ("loss", "goal_a", "goal_b", "joint", "traj")
+METRICS_CSV: Final = "metrics.csv"
+RUN_CONFIG: Final = "config.json"
+TENSORBOARD_DIR: Final = "tensorboard"
+RUN_FILES: Final = (RUN_CONFIG, METRICS_CSV, TENSORBOARD_DIR, "checkpoints")
+"""What a training run writes into its folder (and ``overwrite`` deletes); nothing else there is touched."""
 
 
 @dataclass(frozen=True)
@@ -68,6 +87,7 @@ class TrainRequest:
         max_steps: stop (with a checkpoint) after this many optimiser steps in this process (tests).
         limit_units: read at most this many row groups per epoch (smoke runs).
         progress: show tqdm bars.
+        overwrite: delete the run files of a folder that holds another run (see :func:`prepare_run_dir`).
     """
 
     shards: Path
@@ -79,11 +99,19 @@ class TrainRequest:
     max_steps: int | None = None
     limit_units: int | None = None
     progress: bool = True
+    overwrite: bool = False
 
 
 @dataclass(frozen=True)
 class TrainSummary:
-    """End-of-run figures."""
+    """End-of-run figures.
+
+    Attributes:
+        checkpoint: ``last.pt``. metrics_csv: the CSV written (None on ranks other than 0).
+        stopped_early: stopped by ``max_steps``. interrupted: the signal (SIGINT, SIGTERM) that stopped the
+            run after a step, with ``last.pt`` saved there; None otherwise.
+        epoch_steps_done: steps done inside the unfinished epoch (0 at an epoch end).
+    """
 
     epochs_done: int
     global_step: int
@@ -93,6 +121,16 @@ class TrainSummary:
     last_metrics: dict[str, Any]
     checkpoint: Path
     stopped_early: bool
+    metrics_csv: Path | None = None
+    interrupted: int | None = None
+    epoch_steps_done: int = 0
+
+    def to_dict(self) -> dict[str, Any]:
+        data = asdict(self)
+        data.update(checkpoint=str(self.checkpoint),
+                    metrics_csv=None if self.metrics_csv is None else str(self.metrics_csv),
+                    interrupted=None if self.interrupted is None else signal.Signals(self.interrupted).name)
+        return data
 
 
 def checkpoint_dir(out_dir: Path) -> Path:
@@ -150,7 +188,13 @@ def load_checkpoint(path: Path, map_location: str | torch.device = "cpu") -> dic
     """
     if not path.is_file():
         raise StoreError(f"{path}: no checkpoint there")
-    state = torch.load(path, map_location=map_location, weights_only=True)
+    try:
+        state = torch.load(path, map_location=map_location, weights_only=True)
+    except Exception as exc:  # noqa: BLE001 - the weights-only unpickler raises anything (KeyError, ...) on junk
+        # torch's own text suggests weights_only=False, i.e. running the file's code: never say that here.
+        detail = type(exc).__name__ + ("" if "weights_only" in str(exc) else f": {str(exc)[:200]}")
+        raise StoreError(f"{path}: not a checkpoint written by cgtp-train (torch.load could not read it:"
+                         f" {detail}); give RUN_DIR/checkpoints/last.pt or best.pt") from None
     if not isinstance(state, dict) or state.get("format") != CHECKPOINT_FORMAT:
         raise StoreError(f"{path}: not a {CHECKPOINT_FORMAT} file")
     if state.get("format_version") != CHECKPOINT_VERSION:
@@ -196,6 +240,80 @@ def init_distributed(device: str) -> DistContext:
     return DistContext(rank, world, local)
 
 
+# --------------------------------------------------------------------------- run folder
+def run_in_folder(out_dir: Path) -> dict[str, Any] | None:
+    """What the run already in ``out_dir`` is (its config.json, or ``{}`` when only other run files are
+    there), or None when the folder holds no run."""
+    if not any((out_dir / name).exists() for name in RUN_FILES):
+        return None
+    try:
+        data = json.loads((out_dir / RUN_CONFIG).read_text())
+        return data if isinstance(data, dict) else {}
+    except (OSError, ValueError):
+        return {}
+
+
+def prepare_run_dir(out_dir: Path, config: RunConfig, resume: bool, overwrite: bool) -> None:
+    """Make ``out_dir`` ready for this run: one run per folder (see the module docstring).
+
+    Raises:
+        StoreError: ``out_dir`` is a file, or already holds a run and neither ``resume`` nor ``overwrite``
+            was asked for (the message says what the run is and what to pass).
+    """
+    if out_dir.exists() and not out_dir.is_dir():
+        raise StoreError(f"--out {out_dir} names an existing file, not a folder; choose a folder for the run")
+    existing = run_in_folder(out_dir)
+    if existing is None or resume:
+        return
+    if overwrite:
+        logger.info("--overwrite: deleting the earlier run's files in %s", out_dir)
+        for name in RUN_FILES:
+            path = out_dir / name
+            if path.is_dir():
+                shutil.rmtree(path)
+            else:
+                path.unlink(missing_ok=True)
+        return
+    other = existing.get("config_hash")
+    what = (f"a run of another config (hash {other} here, {config.config_hash()} now)"
+            if other and other != config.config_hash() else "a run of this config" if other else "run files")
+    raise StoreError(f"{out_dir}: holds {what} already; pass --resume to continue it, --overwrite to replace"
+                     " it, or choose another --out")
+
+
+# --------------------------------------------------------------------------- signals
+class StopSignals:
+    """SIGINT and SIGTERM ask the training loop to stop after the current step (``requested``).
+
+    A second signal raises ``KeyboardInterrupt`` at once. Installed only in the main thread (signal
+    handlers cannot be set elsewhere); the previous handlers come back on exit.
+    """
+
+    SIGNALS: Final = (signal.SIGINT, signal.SIGTERM)
+
+    def __init__(self) -> None:
+        self.requested: int | None = None
+        self._previous: dict[int, Any] = {}
+
+    def _handle(self, signum: int, _frame: object) -> None:
+        if self.requested is not None:
+            raise KeyboardInterrupt
+        self.requested = signum
+        logger.warning("%s: stopping after this step with a resumable checkpoint (again to stop at once)",
+                       signal.Signals(signum).name)
+
+    def __enter__(self) -> StopSignals:
+        if threading.current_thread() is threading.main_thread():
+            for signum in self.SIGNALS:
+                self._previous[signum] = signal.signal(signum, self._handle)
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        for signum, handler in self._previous.items():
+            signal.signal(signum, handler)
+        self._previous.clear()
+
+
 # --------------------------------------------------------------------------- the loop
 class _Meter:
     """Sample-weighted means of the loss terms over an epoch."""
@@ -239,14 +357,15 @@ def _write_csv(path: Path, history: list[dict[str, Any]]) -> None:
     os.replace(tmp, path)
 
 
-def _tensorboard(out_dir: Path) -> Any:
+def _tensorboard(out_dir: Path, purge_step: int | None = None) -> Any:
+    """The event writer; on resume, ``purge_step`` drops events a stopped run wrote past its checkpoint."""
     try:
         from torch.utils.tensorboard import SummaryWriter
     except ImportError:
         logger.warning("tensorboard is not installed; per-epoch metrics go to metrics.csv only"
                        " (pip install tensorboard to get event files)")
         return None
-    return SummaryWriter(str(out_dir / "tensorboard"))
+    return SummaryWriter(str(out_dir / TENSORBOARD_DIR), purge_step=purge_step)
 
 
 def validate(model: TrainableModel, store: Path, config: RunConfig, device: torch.device,
@@ -273,6 +392,13 @@ def validate(model: TrainableModel, store: Path, config: RunConfig, device: torc
     return row
 
 
+def _partial_row(epoch: int, global_step: int, steps: int, optimizer: torch.optim.Optimizer,
+                 meter: _Meter) -> dict[str, Any]:
+    """The metrics.csv row of an unfinished epoch (``epoch_complete`` 0): its steps so far and their losses."""
+    return {"epoch": epoch + 1, "epoch_complete": 0, "global_step": global_step, "epoch_steps_done": steps,
+            "lr": optimizer.param_groups[0]["lr"], **meter.means("train_"), "train_samples": meter.count}
+
+
 def _batches(loader: torch.utils.data.DataLoader, skip: int) -> Iterator[tuple[int, PairBatch]]:
     for i, batch in enumerate(loader):
         if i < skip:
@@ -281,15 +407,22 @@ def _batches(loader: torch.utils.data.DataLoader, skip: int) -> Iterator[tuple[i
 
 
 def train(request: TrainRequest) -> TrainSummary:
-    """Train (or resume) a model on ``request.shards``; see the module docstring."""
+    """Train (or resume) a model on ``request.shards``; see the module docstring.
+
+    Raises:
+        StoreError: a store that cannot be read, or a run folder that holds another run.
+        SchemaMismatchError: ``val_shards`` (or a resumed checkpoint) does not fit the model's dims.
+        ConfigMismatchError: ``resume`` with another config or training store.
+    """
     previous = torch.are_deterministic_algorithms_enabled()
     try:
-        return _train(request)
+        with StopSignals() as stop:
+            return _train(request, stop)
     finally:
         torch.use_deterministic_algorithms(previous)
 
 
-def _train(request: TrainRequest) -> TrainSummary:
+def _train(request: TrainRequest, stop: StopSignals) -> TrainSummary:
     config = request.config
     config.validate()
     tc = config.train
@@ -308,6 +441,10 @@ def _train(request: TrainRequest) -> TrainSummary:
                            seed=tc.seed, rank=dist.rank, world_size=dist.world_size, limit=request.limit_units,
                            lane_ids=False)
     store_id = _store_identity(dataset)
+    if request.val_shards is not None:  # now, not at the first epoch end
+        open_compatible_store(request.val_shards, dataset.dims, store_id["dataset"], "--val-shards")
+    if dist.is_main:
+        prepare_run_dir(out_dir, config, request.resume, request.overwrite)
     model = build_model(config.model_name, dataset.dims, config.model, config.loss).to(device)
     optimizer = torch.optim.Adam(model.parameters(), lr=tc.lr, weight_decay=tc.weight_decay)
     scheduler = torch.optim.lr_scheduler.StepLR(optimizer, step_size=tc.lr_step_epochs, gamma=tc.lr_gamma)
@@ -324,6 +461,9 @@ def _train(request: TrainRequest) -> TrainSummary:
                 raise ConfigMismatchError(
                     f"{ckpt_path}: the run was started with a different config (hash {saved.config_hash()} vs"
                     f" {config.config_hash()}); resume with the same --config and flags, or use a new --out")
+            if state["store"]["dims"] != store_id["dims"]:
+                raise ConfigMismatchError(f"{ckpt_path}: trained on a store of dims {state['store']['dims']}"
+                                          f" ({state['store']['dataset']}), not {store_id['dims']} of {request.shards}")
             if state["store"]["config_hash"] != store_id["config_hash"]:
                 raise ConfigMismatchError(f"{ckpt_path}: trained on store {state['store']['path']} (config hash"
                                           f" {state['store']['config_hash']}), not {request.shards}")
@@ -351,9 +491,9 @@ def _train(request: TrainRequest) -> TrainSummary:
     writer = None
     if dist.is_main:
         out_dir.mkdir(parents=True, exist_ok=True)
-        (out_dir / "config.json").write_text(json.dumps({"config": config.to_dict(), "store": store_id,
-                                                         "config_hash": config.config_hash()}, indent=2))
-        writer = _tensorboard(out_dir)
+        (out_dir / RUN_CONFIG).write_text(json.dumps({"config": config.to_dict(), "store": store_id,
+                                                      "config_hash": config.config_hash()}, indent=2))
+        writer = _tensorboard(out_dir, purge_step=epoch + 1 if global_step else None)
 
     meter = _Meter()
 
@@ -387,6 +527,7 @@ def _train(request: TrainRequest) -> TrainSummary:
             from torch.distributed.algorithms.join import Join
 
             join = Join([train_model])  # type: ignore[list-item]
+        signalled_mid_epoch = False
         bar = tqdm(total=total_steps, initial=step_in_epoch, desc=f"epoch {epoch + 1}/{tc.epochs}",
                    unit="batch", disable=not (request.progress and dist.is_main))
         with join:
@@ -412,13 +553,19 @@ def _train(request: TrainRequest) -> TrainSummary:
                 if request.max_steps is not None and steps_this_run >= request.max_steps:
                     stopped = True
                     break
+                if stop.requested is not None:
+                    signalled_mid_epoch = True
+                    break
         bar.close()
-        if stopped:
+        if stopped or signalled_mid_epoch:
             if dist.is_main:
                 save_checkpoint(ckpt_path, state_dict(epoch, step_in_epoch))
+                _write_csv(out_dir / METRICS_CSV, [*history, _partial_row(epoch, global_step, step_in_epoch,
+                                                                           optimizer, meter)])
             break
         seconds = time.perf_counter() - epoch_start
-        row: dict[str, Any] = {"epoch": epoch + 1, "lr": optimizer.param_groups[0]["lr"], **meter.means("train_"),
+        row: dict[str, Any] = {"epoch": epoch + 1, "epoch_complete": 1, "global_step": global_step,
+                               "lr": optimizer.param_groups[0]["lr"], **meter.means("train_"),
                                "train_samples": meter.count, "train_samples_per_s": meter.count / max(seconds, 1e-9),
                                "epoch_seconds": seconds}
         scheduler.step()
@@ -435,18 +582,23 @@ def _train(request: TrainRequest) -> TrainSummary:
             save_checkpoint(ckpt_path, state_dict(epoch, 0))
             if is_best:
                 save_checkpoint(checkpoint_dir(out_dir) / "best.pt", state_dict(epoch, 0))
-            _write_csv(out_dir / "metrics.csv", history)
+            _write_csv(out_dir / METRICS_CSV, history)
             if writer is not None:
                 for key, value in row.items():
                     if key != "epoch" and isinstance(value, int | float) and value is not None:
                         writer.add_scalar(key, value, epoch)
                 writer.flush()
             logger.info("epoch %d: %s", epoch, {k: round(v, 4) if isinstance(v, float) else v for k, v in row.items()})
+        if stop.requested is not None:  # the signal came during the last steps or validation: saved above
+            break
     if writer is not None:
         writer.close()
     if dist.world_size > 1:
         torch.distributed.barrier()
     seconds = time.perf_counter() - run_start
+    csv_path = out_dir / METRICS_CSV
     return TrainSummary(epochs_done=epoch, global_step=global_step, samples=samples_this_run, seconds=seconds,
                         samples_per_s=samples_this_run / max(seconds, 1e-9),
-                        last_metrics=history[-1] if history else {}, checkpoint=ckpt_path, stopped_early=stopped)
+                        last_metrics=history[-1] if history else {}, checkpoint=ckpt_path, stopped_early=stopped,
+                        metrics_csv=csv_path if dist.is_main and csv_path.is_file() else None,
+                        interrupted=stop.requested, epoch_steps_done=step_in_epoch)

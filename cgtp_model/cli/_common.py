@@ -1,4 +1,8 @@
-"""Shared CLI plumbing of ``cgtp-train`` and ``cgtp-eval`` (exit codes, logging, sample store)."""
+"""Shared CLI plumbing of ``cgtp-train`` and ``cgtp-eval``: the sample store, and the glue of every CLI.
+
+Flags, help, logging, exit codes and signals come from :mod:`cgtp_data.cli._common`, so the five CLIs
+behave as one tool; that module explains why the model CLIs import it (argv glue only, no data logic).
+"""
 
 from __future__ import annotations
 
@@ -9,17 +13,12 @@ import sys
 from pathlib import Path
 from typing import Final
 
-EXIT_OK: Final = 0
-EXIT_FAILURES: Final = 1
-EXIT_USAGE: Final = 2
+from cgtp_data.cli._common import EXIT_FAILURES, EXIT_OK, EXIT_USAGE, setup_logging
+
+__all__ = ["EXIT_FAILURES", "EXIT_OK", "EXIT_USAGE", "SAMPLE_STORE_DIR", "ensure_sample_store", "setup_logging"]
 
 SAMPLE_STORE_DIR: Final = "sample_store"
 """Where ``cgtp-train`` with no ``--shards`` builds the store of the built-in sample: ``RUN_DIR/sample_store``."""
-
-
-def setup_logging(verbose: bool) -> None:
-    logging.basicConfig(level=logging.DEBUG if verbose else logging.INFO,
-                        format="%(asctime)s %(levelname)s %(name)s: %(message)s")
 
 
 def ensure_sample_store(out_dir: Path) -> Path:
@@ -38,7 +37,7 @@ def ensure_sample_store(out_dir: Path) -> Path:
     exe = shutil.which("cgtp-preprocess")
     cmd = ([exe] if exe else [sys.executable, "-c", "import sys; from cgtp_data.cli.preprocess import main; "
                                              "sys.exit(main())"])
-    cmd += ["--dataset", "synthetic", "--out", str(store)]
+    cmd += ["--dataset", "synthetic", "--out", str(store), "--no-progress"]
     logging.getLogger(__name__).info("no --shards: building the sample store with %s", " ".join(cmd))
     out_dir.mkdir(parents=True, exist_ok=True)
     proc = subprocess.run(cmd, capture_output=True, text=True, check=False)

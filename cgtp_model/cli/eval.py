@@ -1,26 +1,43 @@
 """``cgtp-eval``: predictions and metrics of a trained checkpoint (or a baseline) on a store.
 
-All logic lives in :func:`cgtp_model.infer.evaluate`; this module parses argv and prints a summary.
-``--k`` defaults to 6 on a store whose manifest dataset is ``waymo`` (Waymo scores 6 pairs, taken by
-NMS) and to 25 otherwise.
+All logic lives in :func:`cgtp_model.infer.evaluate`; this module parses argv and prints a summary
+(or ``--json``). ``--k`` defaults to 6 on a store whose manifest dataset is ``waymo`` (Waymo scores 6
+pairs, taken by NMS) and to 25 otherwise. ``--checkpoint`` takes a file or a run folder (its
+``best.pt`` when validation made one, else its ``last.pt``). The store's dims are checked against the
+checkpoint's before anything runs.
 """
 
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
+from typing import Any
 
-import torch
-
-from cgtp_data.errors import CgtpError
-from cgtp_model.cli._common import EXIT_OK, EXIT_USAGE, setup_logging
+from cgtp_data.cli._common import (
+    HelpFormatter,
+    add_common_flags,
+    add_json_flag,
+    add_progress_flag,
+    error,
+    output_dir_problem,
+    print_json,
+    progress_enabled,
+    run_cli,
+    setup_logging,
+    warn,
+)
+from cgtp_data.errors import CgtpError, StoreError
+from cgtp_model import __version__
+from cgtp_model.cli._common import EXIT_OK, EXIT_USAGE
 from cgtp_model.config import InferConfig
 
+PROG = "cgtp-eval"
 EVAL_MODELS = ("checkpoint", "constant-velocity")
 WAYMO_NUM_PAIRS = 6
 DEFAULT_NUM_PAIRS = 25
+CHECKPOINT_NAMES = ("best.pt", "last.pt")
+"""What ``--checkpoint RUN_DIR`` looks for in ``RUN_DIR/checkpoints`` (or ``RUN_DIR``), in this order."""
 
 
 def default_num_pairs(dataset: str) -> int:
@@ -28,43 +45,80 @@ def default_num_pairs(dataset: str) -> int:
     return WAYMO_NUM_PAIRS if dataset == "waymo" else DEFAULT_NUM_PAIRS
 
 
+def resolve_checkpoint(path: Path) -> Path:
+    """A checkpoint file as given, or the ``best.pt`` (else ``last.pt``) of a run folder or its checkpoints/.
+
+    Raises:
+        StoreError: a folder with neither.
+    """
+    if not path.is_dir():
+        return path
+    for folder in (path / "checkpoints", path):
+        for name in CHECKPOINT_NAMES:
+            if (folder / name).is_file():
+                return folder / name
+    raise StoreError(f"--checkpoint {path}: a folder without checkpoints/best.pt or checkpoints/last.pt; give a "
+                     "run folder of cgtp-train or a .pt file")
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
-        prog="cgtp-eval",
+        prog=PROG,
         description="Predict every sample of a store and compute the joint metrics (minADE, minFDE, MR@2m, OR, CR), "
                     "per-agent marginal metrics and the official single-agent Argoverse forms at K=6; on a Waymo "
                     "store also the Waymo forms at 2 Hz (speed-scaled MR, minADE, minFDE at 3/5/8 s, mAP with the "
                     "2021 and the 2024-03 buckets, Waymo's true-box overlap). Writes predictions.parquet and "
-                    "metrics.json into --out.",
-        allow_abbrev=False, formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    p.add_argument("--checkpoint", type=Path, default=None, help="checkpoint of cgtp-train (required unless "
-                                                                  "--model constant-velocity)")
-    p.add_argument("--shards", type=Path, required=True, help="store to evaluate")
+                    "metrics.json into --out. On a store without labels (split test) only the predictions.",
+        epilog="Exit codes: 0 ok, 2 bad usage (incl. a checkpoint that is not one, a store whose dims do not fit "
+               "the checkpoint), 130/143 interrupted.",
+        allow_abbrev=False, formatter_class=HelpFormatter)
+    p.add_argument("--checkpoint", type=Path, default=None, metavar="PT_OR_RUN_DIR",
+                   help="checkpoint of cgtp-train, or its run folder (then checkpoints/best.pt, else last.pt); "
+                        "required unless --model constant-velocity")
+    p.add_argument("--shards", type=Path, required=True, metavar="STORE", help="store to evaluate (required)")
     p.add_argument("--model", choices=EVAL_MODELS, default="checkpoint",
                    help="'checkpoint' evaluates --checkpoint (any model of cgtp-train); 'constant-velocity' "
                         "the baseline")
     p.add_argument("--k", type=int, choices=(25, 6), default=None,
-                   help="pairs per sample: all 25, or 6 after NMS (default: 6 on a Waymo store, else 25)")
+                   help="pairs per sample: all 25, or 6 after NMS; default: 6 on a Waymo store, else 25")
     p.add_argument("--nms-threshold", type=float, default=None,
-                   help="NMS distance on pair endpoints, metres (default: the checkpoint's config, 2.0)")
+                   help="NMS distance on pair endpoints, metres; default: the checkpoint's config (2.0)")
     p.add_argument("--batch-size", type=int, default=64, help="samples per inference batch")
     p.add_argument("--device", default="cpu", help="cpu, cuda or cuda:N")
-    p.add_argument("--amp", action="store_true", help="bfloat16 autocast (CUDA, or CPU with avx512_bf16/AMX)")
-    p.add_argument("--out", type=Path, default=None, help="output directory (default: next to the checkpoint, "
-                                                           "eval-<store name>)")
-    p.add_argument("--no-progress", action="store_true", help="no progress bar")
-    p.add_argument("-v", "--verbose", action="store_true", help="debug logging")
+    p.add_argument("--amp", action=argparse.BooleanOptionalAction, default=None,
+                   help="bfloat16 autocast (CUDA, or CPU with avx512_bf16/AMX); default: off")
+    p.add_argument("--out", type=Path, default=None, metavar="DIR",
+                   help="output directory; default: RUN_DIR/eval-<store name> next to the checkpoint")
+    add_progress_flag(p)
+    add_json_flag(p)
+    add_common_flags(p, version=__version__)
     return p
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
-    setup_logging(args.verbose)
+    setup_logging(args.verbose, args.quiet)
     if args.model == "checkpoint" and args.checkpoint is None:
         parser.error("--checkpoint is required unless --model constant-velocity")
+    return run_cli(PROG, lambda: _run(args))
+
+
+def _same_store_warning(train_store: dict[str, Any], store: Path, manifest: Any) -> str | None:
+    """Why the evaluated store looks like the checkpoint's training store, or None."""
+    if Path(train_store.get("path", "")).resolve() == store.resolve():
+        return f"{store} is the store this checkpoint was trained on: the metrics are training metrics"
+    if train_store.get("config_hash") == manifest.config_hash:
+        return (f"{store} has the training store's preprocessing config and split ({manifest.split}); if it holds "
+                "the same scenes, the metrics are training metrics")
+    return None
+
+
+def _run(args: argparse.Namespace) -> int:
+    import torch
+
     from cgtp_model.baselines.constant_velocity import ConstantVelocity
-    from cgtp_model.data import open_store
+    from cgtp_model.data import open_compatible_store, open_store
     from cgtp_model.infer import evaluate
     from cgtp_model.train import load_checkpoint, model_from_checkpoint
 
@@ -73,36 +127,94 @@ def main(argv: list[str] | None = None) -> int:
         extra: dict[str, object] = {}
         nms = 2.0
         if args.model == "constant-velocity":
-            predictor: object = ConstantVelocity(open_store(args.shards).dims.t_fut)
+            info = open_store(args.shards)
+            predictor: object = ConstantVelocity(info.dims.t_fut)
             extra["model"] = "constant-velocity"
             out = args.out or Path("runs") / "constant-velocity" / f"eval-{args.shards.name}"
         else:
-            state = load_checkpoint(args.checkpoint, device)
+            from cgtp_data.store.schema import StoreDims
+
+            checkpoint = resolve_checkpoint(args.checkpoint)
+            state = load_checkpoint(checkpoint, device)
+            train_store = state["store"]
+            info = open_compatible_store(args.shards, StoreDims(**train_store["dims"]), train_store["dataset"],
+                                         "--shards")
+            problem = _same_store_warning(train_store, args.shards, info.manifest)
+            if problem:
+                warn(PROG, problem)
             predictor = model_from_checkpoint(state, device)
             nms = float(state["config"]["infer"]["nms_threshold_m"])
-            extra.update(model=state["model_name"], checkpoint=str(args.checkpoint), epoch=state["epoch"],
-                         train_store=state["store"])
-            out = args.out or args.checkpoint.parent.parent / f"eval-{args.shards.name}"
-        num_pairs = args.k if args.k is not None else default_num_pairs(open_store(args.shards).manifest.dataset)
-        config = InferConfig(num_pairs=num_pairs, batch_size=args.batch_size, amp=args.amp,
+            extra.update(model=state["model_name"], checkpoint=str(checkpoint), epoch=state["epoch"],
+                         train_store=train_store)
+            out = args.out or checkpoint.parent.parent / f"eval-{args.shards.name}"
+        problem = output_dir_problem(out)
+        if problem:
+            return error(PROG, problem)
+        num_pairs = args.k if args.k is not None else default_num_pairs(info.manifest.dataset)
+        config = InferConfig(num_pairs=num_pairs, batch_size=args.batch_size, amp=bool(args.amp),
                              nms_threshold_m=args.nms_threshold if args.nms_threshold is not None else nms)
-        summary = evaluate(predictor, args.shards, config, device, out, extra, progress=not args.no_progress)  # type: ignore[arg-type]
+        summary = evaluate(predictor, args.shards, config, device, out, extra,  # type: ignore[arg-type]
+                           progress=progress_enabled(args.progress, args.quiet))
     except (CgtpError, OSError, RuntimeError) as exc:
-        sys.stderr.write(f"cgtp-eval: error: {exc}\n")
-        return EXIT_USAGE
+        return error(PROG, str(exc), EXIT_USAGE)
     m = summary.metrics
+    if args.json:
+        print_json({**m, "samples_per_s": summary.samples_per_s, "predictions_path": str(summary.predictions_path),
+                    "metrics_path": str(summary.metrics_path)})
+        return EXIT_OK
     print(f"cgtp-eval: {extra.get('model')} on {args.shards}, {m['num_samples']} samples "
-          f"({summary.samples_per_s:.1f} samples/s), K = {m.get('num_pairs')}")
-    for key in ("joint", "OR", "CR"):
-        if key in m:
-            print(f"  {key}: {json.dumps(m[key])}")
-    if "waymo" in m:
-        w = m["waymo"]
-        shown = {k: w[k]["mean"] for k in w if isinstance(w[k], dict) and "mean" in w[k]}
-        print(f"  waymo (K = {w.get('K')}, 2 Hz, mean over 3/5/8 s): {json.dumps(shown) if shown else w}")
-    print(f"  predictions: {summary.predictions_path}")
-    print(f"  metrics: {summary.metrics_path}")
+          f"({summary.samples_per_s:.1f} samples/s), K = {m.get('num_pairs', config.num_pairs)} pairs per sample")
+    print("\n".join(summary_lines(m)))
+    print(f"  predictions  {summary.predictions_path}")
+    print(f"  metrics      {summary.metrics_path}")
     return EXIT_OK
+
+
+def _num(value: Any, unit: str = "", digits: int = 3) -> str:
+    if value is None:
+        return "-"
+    return f"{value:.{digits}f}{unit}"
+
+
+def _pct(value: Any) -> str:
+    return "-" if value is None else f"{100 * value:.1f}%"
+
+
+def summary_lines(m: dict[str, Any]) -> list[str]:
+    """The metrics of ``metrics.json`` as a few aligned lines (metres, rates in percent)."""
+    if not m.get("num_labelled"):
+        return ["  no labels in this store (a test split): predictions only, no metrics"]
+    lines = [f"  labelled     {m['num_labelled']} of {m['num_samples']} samples"]
+    j = m.get("joint")
+    if j:
+        lines.append(f"  joint        minADE {_num(j['minADE'], ' m')}, minFDE {_num(j['minFDE'], ' m')}, "
+                     f"MR@{j['miss_threshold_m']:g}m {_pct(j['MR'])}  ({j['num_evaluated']} pairs evaluated)")
+    for agent, v in (m.get("marginal") or {}).items():
+        lines.append(f"  marginal {agent}   minADE {_num(v['minADE'], ' m')}, minFDE {_num(v['minFDE'], ' m')}, "
+                     f"MR {_pct(v['MR'])}")
+    if "OR" in m:
+        cr = m.get("CR")
+        gt = m.get("CR_ground_truth")
+        lines.append(f"  overlap      OR {_pct(m['OR'])}; cut-in CR {_pct(cr)}"
+                     + ("" if cr is None else f" (ground truth {_pct(gt)})"))
+    official = m.get("argoverse_official")
+    if official:
+        for agent in ("A", "B"):
+            v = official.get(agent) or {}
+            brier = f", brier-minFDE {_num(v['brier_minFDE'], ' m')}" if "brier_minFDE" in v else ""
+            lines.append(f"  argoverse {agent}  (K={official['K']}, single agent) minADE {_num(v.get('minADE'), ' m')},"
+                         f" minFDE {_num(v.get('minFDE'), ' m')}, MR {_pct(v.get('MR'))}{brier}")
+    w = m.get("waymo")
+    if w:
+        if "skipped" in w:
+            lines.append(f"  waymo        skipped: {w['skipped']}")
+        elif "K" in w:
+            lines.append(f"  waymo        (K={w['K']}, 2 Hz, mean over 3/5/8 s) minADE"
+                         f" {_num(w['minADE']['mean'], ' m')}, minFDE {_num(w['minFDE']['mean'], ' m')},"
+                         f" MR {_pct(w['MR']['mean'])}")
+            for key in sorted(k for k in w if k.startswith("mAP_")):
+                lines.append(f"  waymo        {key} {_num(w[key]['mean'])}")
+    return lines
 
 
 if __name__ == "__main__":

@@ -3,7 +3,9 @@
 Argument parsing only.
 
 All logic lives in :func:`cgtp_model.train.train`; this module turns argv into a
-:class:`~cgtp_model.train.TrainRequest`, prints a one-screen summary and returns an exit code.
+:class:`~cgtp_model.train.TrainRequest`, prints a one-screen summary (or ``--json``) and returns an exit
+code: 0 ok, 2 bad usage (a store that does not fit, a run folder that holds another run), 130 / 143 when
+SIGINT / SIGTERM stopped the run (a resumable ``last.pt`` is saved; the last line says how to resume).
 """
 
 from __future__ import annotations
@@ -11,13 +13,35 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import os
+import shlex
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING
 
+from cgtp_data.cli._common import (
+    HelpFormatter,
+    add_common_flags,
+    add_hidden_alias,
+    add_json_flag,
+    add_progress_flag,
+    error,
+    interrupted_line,
+    output_dir_problem,
+    print_json,
+    progress_enabled,
+    run_cli,
+    setup_logging,
+    signal_exit_code,
+)
 from cgtp_data.errors import CgtpError
-from cgtp_model.cli._common import EXIT_OK, EXIT_USAGE, ensure_sample_store, setup_logging
+from cgtp_model import __version__
+from cgtp_model.cli._common import EXIT_OK, EXIT_USAGE, ensure_sample_store
 from cgtp_model.config import DEFAULT_TRAIN_CONFIG, PIPELINES_DIR, ModelName, load_run_config
 
+if TYPE_CHECKING:
+    from cgtp_model.train import TrainSummary
+
+PROG = "cgtp-train"
 SAMPLE_EPOCHS = 2
 """Epochs of the brief run on the built-in sample (no --shards and no --epochs)."""
 
@@ -26,6 +50,13 @@ def _positive(text: str) -> int:
     value = int(text)
     if value < 1:
         raise argparse.ArgumentTypeError(f"must be >= 1, got {value}")
+    return value
+
+
+def _non_negative(text: str) -> int:
+    value = int(text)
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be >= 0, got {value}")
     return value
 
 
@@ -40,55 +71,86 @@ def default_config_path(model_name: str | None) -> Path:
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
-        prog="cgtp-train",
+        prog=PROG,
         description="Train CGTP or a baseline (TNT, LSTM-ED, VectorNet(noGNN), VectorNet) on a feature store. "
                     "Defaults are the paper's: Adam, lr 5e-3 "
                     "halved every 30 epochs, batch 64. With no --shards, trains briefly on the store built from "
-                    "the built-in synthetic sample (RUN_DIR/sample_store, built by cgtp-preprocess).",
-        allow_abbrev=False, formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    p.add_argument("--shards", type=Path, default=None, help="training store (directory with manifest.json)")
-    p.add_argument("--val-shards", type=Path, default=None, help="validation store; adds val losses and joint "
-                                                                  "minADE/minFDE/MR per epoch")
+                    "the built-in synthetic sample (RUN_DIR/sample_store, built by cgtp-preprocess). "
+                    "One run per --out folder: a folder holding a run is refused unless --resume or --overwrite.",
+        epilog="Exit codes: 0 ok, 2 bad usage (incl. a store whose dims do not fit, a folder holding another "
+               "run), 130/143 stopped by SIGINT/SIGTERM after saving a resumable checkpoint.",
+        allow_abbrev=False, formatter_class=HelpFormatter)
+    p.add_argument("--shards", type=Path, default=None, metavar="STORE",
+                   help="training store (directory with manifest.json); default: the built-in sample's store")
+    p.add_argument("--val-shards", type=Path, default=None, metavar="STORE",
+                   help="validation store (checked against the training store's dims at start-up); adds val "
+                        "losses and joint minADE/minFDE/MR per epoch, and best.pt; default: none")
     p.add_argument("--config", type=Path, default=None,
-                   help="run config TOML (default: pipelines/train_<model>.toml for --model, else "
-                        "pipelines/train_cgtp.toml)")
+                   help="run config TOML; default: the shipped pipelines/train_<model>.toml for --model, else "
+                        "pipelines/train_cgtp.toml")
     p.add_argument("--model", choices=[m.value for m in ModelName], default=None,
-                   help="method to train (default: the config's model_name)")
-    p.add_argument("--epochs", type=_positive, default=None, help="epochs (default: config; 2 on the sample)")
-    p.add_argument("--batch-size", type=_positive, default=None, help="batch size per rank (default: config)")
-    p.add_argument("--lr", type=float, default=None, help="initial learning rate (default: config)")
-    p.add_argument("--num-workers", type=int, default=None, help="DataLoader workers (default: config)")
-    p.add_argument("--seed", type=int, default=None, help="seed of init, data order and RNGs (default: config)")
+                   help="method to train; default: the config's model_name (cgtp)")
+    p.add_argument("--epochs", type=_positive, default=None, help="epochs; default: the config's (200; 2 on the "
+                                                                   "built-in sample)")
+    p.add_argument("--batch-size", type=_positive, default=None, help="batch size per rank; default: the config's")
+    p.add_argument("--lr", type=float, default=None, help="initial learning rate; default: the config's (5e-3)")
+    p.add_argument("-j", "--jobs", type=_non_negative, default=None,
+                   help="DataLoader worker processes (0: load in the main process); default: the config's (0)")
+    add_hidden_alias(p, "--num-workers", dest="jobs", type=_non_negative)
+    p.add_argument("--seed", type=int, default=None, help="seed of init, data order and RNGs; default: the config's")
     p.add_argument("--device", default="cpu", help="cpu, cuda or cuda:N")
     p.add_argument("--amp", action=argparse.BooleanOptionalAction, default=None,
-                   help="bfloat16 autocast on CUDA or CPU (default: config)")
+                   help="bfloat16 autocast on CUDA or CPU; default: the config's (off)")
     p.add_argument("--compile", action=argparse.BooleanOptionalAction, default=None,
-                   help="torch.compile on CUDA (default: config)")
-    p.add_argument("--out", type=Path, default=None, help="run directory (default: runs/<model>)")
-    p.add_argument("--resume", action="store_true", help="continue from RUN_DIR/checkpoints/last.pt")
-    p.add_argument("--save-every-steps", type=int, default=None,
-                   help="also checkpoint every N steps (default: config; 0 = epoch ends only)")
-    p.add_argument("--max-steps", type=_positive, default=None, help="stop after N steps in this process")
+                   help="torch.compile on CUDA; default: the config's (off)")
+    p.add_argument("--out", type=Path, default=None, metavar="RUN_DIR", help="run directory; default: runs/<model>")
+    p.add_argument("--resume", action="store_true",
+                   help="continue the run of --out from RUN_DIR/checkpoints/last.pt (same config and store)")
+    p.add_argument("--overwrite", action="store_true",
+                   help="delete the run files of a --out that holds another run (config.json, metrics.csv, "
+                        "tensorboard/, checkpoints/) before training; default: refuse")
+    p.add_argument("--save-every-steps", type=_non_negative, default=None,
+                   help="also checkpoint every N steps; default: the config's (0 = epoch ends, a signal, "
+                        "--max-steps)")
+    p.add_argument("--max-steps", type=_positive, default=None,
+                   help="stop after N steps in this process, with a resumable checkpoint; default: no limit")
     p.add_argument("--limit-row-groups", type=_positive, default=None,
-                   help="read at most N row groups per epoch (smoke runs)")
-    p.add_argument("--no-progress", action="store_true", help="no progress bars")
-    p.add_argument("-v", "--verbose", action="store_true", help="debug logging")
+                   help="read at most N row groups per epoch (smoke runs); default: all")
+    add_progress_flag(p)
+    add_json_flag(p)
+    add_common_flags(p, version=__version__)
     return p
+
+
+def resume_command(argv: list[str]) -> str:
+    """The command line that resumes this run: the same arguments, with --resume (and no --overwrite)."""
+    kept = [a for a in argv if a not in ("--resume", "--overwrite")]
+    return shlex.join([PROG, *kept, "--resume"])
 
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    setup_logging(args.verbose)
+    setup_logging(args.verbose, args.quiet)
+    given = list(sys.argv[1:] if argv is None else argv)
+    return run_cli(PROG, lambda: _run(args, given))
+
+
+def _run(args: argparse.Namespace, argv: list[str]) -> int:
     from cgtp_model.train import TrainRequest, train
 
+    if args.resume and args.overwrite:
+        return error(PROG, "--resume continues the run in --out, --overwrite replaces it: give one")
     try:
         config = load_run_config(args.config or default_config_path(args.model))
         train_over = {k: v for k, v in {
-            "epochs": args.epochs, "batch_size": args.batch_size, "lr": args.lr, "num_workers": args.num_workers,
+            "epochs": args.epochs, "batch_size": args.batch_size, "lr": args.lr, "num_workers": args.jobs,
             "seed": args.seed, "amp": args.amp, "compile": args.compile,
             "save_every_steps": args.save_every_steps}.items() if v is not None}
         model_name = args.model or config.model_name
         out = args.out or Path("runs") / model_name
+        problem = output_dir_problem(out)
+        if problem:
+            return error(PROG, problem)
         shards = args.shards
         if shards is None:
             shards = ensure_sample_store(out)
@@ -96,24 +158,43 @@ def main(argv: list[str] | None = None) -> int:
         config = config.replace(model_name=model_name, train=dataclasses.replace(config.train, **train_over))
         summary = train(TrainRequest(shards=shards, val_shards=args.val_shards, out_dir=out, config=config,
                                      device=args.device, resume=args.resume, max_steps=args.max_steps,
-                                     limit_units=args.limit_row_groups, progress=not args.no_progress))
+                                     limit_units=args.limit_row_groups,
+                                     progress=progress_enabled(args.progress, args.quiet),
+                                     overwrite=args.overwrite))
     except (CgtpError, RuntimeError, OSError) as exc:
-        sys.stderr.write(f"cgtp-train: error: {exc}\n")
-        return EXIT_USAGE
+        return error(PROG, str(exc), EXIT_USAGE)
     if int(os.environ.get("RANK", "0")) != 0:
-        return EXIT_OK
+        return signal_exit_code(summary.interrupted) if summary.interrupted else EXIT_OK
+    if args.json:
+        print_json({"model": model_name, "shards": str(shards), "out": str(out), "epochs": config.train.epochs,
+                    **summary.to_dict(),
+                    "resume_command": resume_command(argv) if summary.interrupted or summary.stopped_early
+                    else None})
+    else:
+        _print_summary(model_name, shards, out, config.train.epochs, summary)
+    if summary.interrupted:
+        where = f"epoch {summary.epochs_done + 1}, step {summary.epoch_steps_done}" if summary.epoch_steps_done \
+            else f"the end of epoch {summary.epochs_done}"
+        sys.stderr.write(interrupted_line(PROG, summary.interrupted, f"saved {summary.checkpoint} at {where}; "
+                                          f"resume with: {resume_command(argv)}") + "\n")
+        return signal_exit_code(summary.interrupted)
+    return EXIT_OK
+
+
+def _print_summary(model_name: str, shards: Path, out: Path, epochs: int, summary: TrainSummary) -> None:
     last = summary.last_metrics
+    why = " (stopped by --max-steps)" if summary.stopped_early else " (interrupted)" if summary.interrupted else ""
     print(f"cgtp-train: {model_name} on {shards}")
-    print(f"  epochs done {summary.epochs_done}/{config.train.epochs}, steps {summary.global_step}"
-          f"{' (stopped by --max-steps)' if summary.stopped_early else ''}")
+    print(f"  epochs done {summary.epochs_done}/{epochs}, steps {summary.global_step}{why}")
     print(f"  {summary.samples} samples in {summary.seconds:.1f} s = {summary.samples_per_s:.1f} samples/s")
     if last:
-        shown = {k: round(v, 4) for k, v in last.items() if isinstance(v, float) and ("loss" in k or "min" in k
-                                                                                      or "MR" in k)}
-        print(f"  last epoch: {shown}")
-    print(f"  checkpoint: {summary.checkpoint}")
-    print(f"  metrics: {out / 'metrics.csv'}, tensorboard: {out / 'tensorboard'}")
-    return EXIT_OK
+        shown = ", ".join(f"{k} {v:.4f}" for k, v in last.items()
+                          if isinstance(v, float) and ("loss" in k or "min" in k or "MR" in k))
+        print(f"  last epoch  {shown}")
+    print(f"  checkpoint  {summary.checkpoint}")
+    print(f"  metrics     {summary.metrics_csv or '- (no step finished)'}")
+    if (out / "tensorboard").is_dir():
+        print(f"  tensorboard {out / 'tensorboard'}")
 
 
 if __name__ == "__main__":

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import shlex
 import signal
 import subprocess
 import sys
@@ -133,3 +134,42 @@ def test_resume_after_a_real_kill(tiny_store: Path, reference_run: Path, tmp_pat
     assert done.returncode == 0, done.stderr
     ref = load_checkpoint(reference_run / "checkpoints" / "last.pt")["model"]
     assert _same(ref, _weights(tmp_path))
+
+
+@pytest.mark.slow
+@pytest.mark.integration
+@pytest.mark.parametrize(("signum", "code"), [(signal.SIGINT, 130), (signal.SIGTERM, 143)], ids=["sigint", "sigterm"])
+def test_a_signal_saves_a_resumable_checkpoint_and_says_how_to_resume(
+        tiny_store: Path, reference_run: Path, tmp_path: Path, signum: int, code: int) -> None:
+    """A real signal mid-epoch, with the default save policy (epoch ends only): last.pt inside the epoch,
+    one line naming the resume command, exit 130 / 143; running that command ends where an uninterrupted run does."""
+    cfg = tmp_path / "fast.toml"
+    cfg.write_text("[train]\nepochs = 2\nbatch_size = 8\nshuffle_buffer = 16\nseed = 1\n")
+    run = tmp_path / "run"
+    head = [sys.executable, "-m", "cgtp_model.cli.train"]
+    args = ["--shards", str(tiny_store), "--config", str(cfg), "--out", str(run), "--no-progress",
+            "--limit-row-groups", "4"]
+    proc = subprocess.Popen([*head, *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 120
+    while not (run / "config.json").exists() and proc.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.01)  # config.json is written just before the first step
+    os.kill(proc.pid, signum)
+    out, err = proc.communicate(timeout=300)
+    assert proc.returncode == code, err
+    assert "Traceback" not in err, err
+    last = err.strip().splitlines()[-1]
+    name = signal.Signals(signum).name
+    assert last.startswith(f"cgtp-train: interrupted ({name}); saved {run / 'checkpoints' / 'last.pt'} at epoch 1,")
+    state = load_checkpoint(run / "checkpoints" / "last.pt")
+    assert state["epoch"] == 0 and 1 <= state["step_in_epoch"] < 4, "not a mid-epoch checkpoint"
+    rows = (run / "metrics.csv").read_text().strip().splitlines()
+    assert len(rows) == 2 and rows[0].startswith("epoch,epoch_complete,global_step")
+    assert rows[1].startswith(f"1,0,{state['global_step']},")  # the unfinished epoch's steps
+
+    resume = last.split("resume with: ", 1)[1]
+    argv = shlex.split(resume)
+    assert argv[0] == "cgtp-train" and argv[-1] == "--resume" and argv[1:-1] == args
+    done = subprocess.run([*head, *argv[1:]], capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    assert _same(_weights(reference_run), _weights(run))
+    assert len((run / "metrics.csv").read_text().strip().splitlines()) == 1 + FAST.train.epochs
