@@ -506,6 +506,12 @@ def validate_store(path: Path | str, checksums: bool = True, content: bool = Tru
             report.rows_checked += table.num_rows
             if on_row_group is not None:
                 on_row_group(table.num_rows)
+    if not manifest.shards:
+        report.add("rows", f"the store holds no samples ({manifest.num_errors} source(s) failed: cgtp-shards errors"
+                   f" {store}); nothing can be trained or evaluated on it")
+    if not manifest.complete:
+        report.notes.append("the manifest is not complete: a run is in progress or was interrupted (rerun it to"
+                            " finish); the listed shards are whole")
     if not content:
         report.notes.append("content checks (finite, labels, unique ids) skipped (--no-content)")
     if not checksums:
