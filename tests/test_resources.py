@@ -47,6 +47,11 @@ def test_defaults_resolve_inside_the_package() -> None:
 @pytest.mark.integration
 def test_a_built_wheel_carries_the_resources_and_runs_from_elsewhere(tmp_path: Path) -> None:
     """Build the wheel, unpack it away from the checkout, and load configs and snapshots from it."""
+    from importlib.metadata import version
+
+    if int(version("setuptools").split(".")[0]) < 77:
+        pytest.skip(f"setuptools {version('setuptools')} here; building without isolation needs >= 77 "
+                    "(.ci/run installs it)")
     src = tmp_path / "src"  # a clean copy: no stale build/ of the checkout can leak files into the wheel
     src.mkdir()
     for name in ("pyproject.toml", "README.md"):

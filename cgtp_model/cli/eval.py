@@ -202,18 +202,18 @@ def summary_lines(m: dict[str, Any]) -> list[str]:
         for agent in ("A", "B"):
             v = official.get(agent) or {}
             brier = f", brier-minFDE {_num(v['brier_minFDE'], ' m')}" if "brier_minFDE" in v else ""
-            lines.append(f"  argoverse {agent}  (K={official['K']}, single agent) minADE {_num(v.get('minADE'), ' m')},"
-                         f" minFDE {_num(v.get('minFDE'), ' m')}, MR {_pct(v.get('MR'))}{brier}")
+            lines.append(f"  argoverse {agent}  (K = {official['K']}, single agent) minADE"
+                         f" {_num(v.get('minADE'), ' m')}, minFDE {_num(v.get('minFDE'), ' m')},"
+                         f" MR {_pct(v.get('MR'))}{brier}")
     w = m.get("waymo")
     if w:
         if "skipped" in w:
             lines.append(f"  waymo        skipped: {w['skipped']}")
         elif "K" in w:
-            lines.append(f"  waymo        (K={w['K']}, 2 Hz, mean over 3/5/8 s) minADE"
-                         f" {_num(w['minADE']['mean'], ' m')}, minFDE {_num(w['minFDE']['mean'], ' m')},"
-                         f" MR {_pct(w['MR']['mean'])}")
+            lines.append(f"  waymo (K = {w['K']}, 2 Hz, mean over 3/5/8 s): minADE {_num(w['minADE']['mean'], ' m')},"
+                         f" minFDE {_num(w['minFDE']['mean'], ' m')}, MR {_pct(w['MR']['mean'])}")
             for key in sorted(k for k in w if k.startswith("mAP_")):
-                lines.append(f"  waymo        {key} {_num(w[key]['mean'])}")
+                lines.append(f"  waymo {key}: {_num(w[key]['mean'])}")
     return lines
 
 
