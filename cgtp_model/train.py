@@ -294,8 +294,16 @@ class StopSignals:
     def __init__(self) -> None:
         self.requested: int | None = None
         self._previous: dict[int, Any] = {}
+        self._pid = os.getpid()
 
     def _handle(self, signum: int, _frame: object) -> None:
+        if os.getpid() != self._pid:
+            # A forked DataLoader worker inherited the handler: Ctrl-C is the main process's to handle (it
+            # stops after the step and shuts the workers down); SIGTERM (the loader's shutdown) still ends it.
+            if signum == signal.SIGTERM:
+                signal.signal(signal.SIGTERM, signal.SIG_DFL)
+                os.kill(os.getpid(), signal.SIGTERM)
+            return
         if self.requested is not None:
             raise KeyboardInterrupt
         self.requested = signum
@@ -399,11 +407,25 @@ def _partial_row(epoch: int, global_step: int, steps: int, optimizer: torch.opti
             "lr": optimizer.param_groups[0]["lr"], **meter.means("train_"), "train_samples": meter.count}
 
 
-def _batches(loader: torch.utils.data.DataLoader, skip: int) -> Iterator[tuple[int, PairBatch]]:
-    for i, batch in enumerate(loader):
-        if i < skip:
-            continue
-        yield i, batch
+def _batches(loader: torch.utils.data.DataLoader, skip: int,
+             stop: StopSignals | None = None) -> Iterator[tuple[int, PairBatch]]:
+    """``(index, batch)`` from ``skip`` on. A loader whose worker processes died of the same Ctrl-C that
+    asked the loop to stop ends the iteration instead of raising (the loop then saves and stops)."""
+    batches = iter(loader)
+    i = -1
+    while True:
+        try:
+            batch = next(batches)
+        except StopIteration:
+            return
+        except RuntimeError:
+            if stop is None or stop.requested is None:
+                raise
+            logger.warning("the DataLoader's workers ended on the signal; stopping after step %d", i + 1)
+            return
+        i += 1
+        if i >= skip:
+            yield i, batch
 
 
 def train(request: TrainRequest) -> TrainSummary:
@@ -527,11 +549,10 @@ def _train(request: TrainRequest, stop: StopSignals) -> TrainSummary:
             from torch.distributed.algorithms.join import Join
 
             join = Join([train_model])  # type: ignore[list-item]
-        signalled_mid_epoch = False
         bar = tqdm(total=total_steps, initial=step_in_epoch, desc=f"epoch {epoch + 1}/{tc.epochs}",
                    unit="batch", disable=not (request.progress and dist.is_main))
         with join:
-            for i, batch in _batches(loader, step_in_epoch):
+            for i, batch in _batches(loader, step_in_epoch, stop):
                 batch = batch.to(device, non_blocking=True)
                 with _autocast(device, tc.amp):
                     out = train_model(batch)
@@ -554,10 +575,9 @@ def _train(request: TrainRequest, stop: StopSignals) -> TrainSummary:
                     stopped = True
                     break
                 if stop.requested is not None:
-                    signalled_mid_epoch = True
                     break
         bar.close()
-        if stopped or signalled_mid_epoch:
+        if stopped or stop.requested is not None:  # inside the epoch: save where it stands
             if dist.is_main:
                 save_checkpoint(ckpt_path, state_dict(epoch, step_in_epoch))
                 _write_csv(out_dir / METRICS_CSV, [*history, _partial_row(epoch, global_step, step_in_epoch,

@@ -138,9 +138,13 @@ def test_resume_after_a_real_kill(tiny_store: Path, reference_run: Path, tmp_pat
 
 @pytest.mark.slow
 @pytest.mark.integration
-@pytest.mark.parametrize(("signum", "code"), [(signal.SIGINT, 130), (signal.SIGTERM, 143)], ids=["sigint", "sigterm"])
+@pytest.mark.parametrize(("signum", "code", "jobs"), [
+    (signal.SIGINT, 130, "0"),
+    (signal.SIGTERM, 143, "0"),
+    (signal.SIGINT, 130, "1"),  # Ctrl-C at a terminal reaches the DataLoader worker too (the process group)
+], ids=["sigint", "sigterm", "ctrl-c-with-a-loader-worker"])
 def test_a_signal_saves_a_resumable_checkpoint_and_says_how_to_resume(
-        tiny_store: Path, reference_run: Path, tmp_path: Path, signum: int, code: int) -> None:
+        tiny_store: Path, reference_run: Path, tmp_path: Path, signum: int, code: int, jobs: str) -> None:
     """A real signal mid-epoch, with the default save policy (epoch ends only): last.pt inside the epoch,
     one line naming the resume command, exit 130 / 143; running that command ends where an uninterrupted run does."""
     cfg = tmp_path / "fast.toml"
@@ -148,15 +152,21 @@ def test_a_signal_saves_a_resumable_checkpoint_and_says_how_to_resume(
     run = tmp_path / "run"
     head = [sys.executable, "-m", "cgtp_model.cli.train"]
     args = ["--shards", str(tiny_store), "--config", str(cfg), "--out", str(run), "--no-progress",
-            "--limit-row-groups", "4"]
-    proc = subprocess.Popen([*head, *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+            "--limit-row-groups", "4", "-j", jobs]
+    proc = subprocess.Popen([*head, *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            start_new_session=True)
     deadline = time.monotonic() + 120
     while not (run / "config.json").exists() and proc.poll() is None and time.monotonic() < deadline:
         time.sleep(0.01)  # config.json is written just before the first step
-    os.kill(proc.pid, signum)
+    if jobs == "0":
+        os.kill(proc.pid, signum)
+    else:
+        time.sleep(1.0)  # let the loader start its worker (not a timing measurement: any delay works)
+        os.killpg(proc.pid, signum)
     out, err = proc.communicate(timeout=300)
     assert proc.returncode == code, err
     assert "Traceback" not in err, err
+    assert err.count("stopping after this step") == 1, err  # the worker leaves the signal to the main process
     last = err.strip().splitlines()[-1]
     name = signal.Signals(signum).name
     assert last.startswith(f"cgtp-train: interrupted ({name}); saved {run / 'checkpoints' / 'last.pt'} at epoch 1,")
@@ -171,5 +181,6 @@ def test_a_signal_saves_a_resumable_checkpoint_and_says_how_to_resume(
     assert argv[0] == "cgtp-train" and argv[-1] == "--resume" and argv[1:-1] == args
     done = subprocess.run([*head, *argv[1:]], capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stderr
-    assert _same(_weights(reference_run), _weights(run))
+    if jobs == "0":  # the reference run loaded in the main process (num_workers is part of the config)
+        assert _same(_weights(reference_run), _weights(run))
     assert len((run / "metrics.csv").read_text().strip().splitlines()) == 1 + FAST.train.epochs
