@@ -605,7 +605,7 @@ def _train(request: TrainRequest, stop: StopSignals) -> TrainSummary:
             _write_csv(out_dir / METRICS_CSV, history)
             if writer is not None:
                 for key, value in row.items():
-                    if key != "epoch" and isinstance(value, int | float) and value is not None:
+                    if key not in ("epoch", "epoch_complete", "global_step") and isinstance(value, int | float):
                         writer.add_scalar(key, value, epoch)
                 writer.flush()
             logger.info("epoch %d: %s", epoch, {k: round(v, 4) if isinstance(v, float) else v for k, v in row.items()})
