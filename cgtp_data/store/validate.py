@@ -37,8 +37,8 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-import cgtp_data
 from cgtp_data.errors import CgtpError
+from cgtp_data.resources import data_schemas_dir
 from cgtp_data.scene import DatasetName
 from cgtp_data.store.errors_table import ERROR_SCHEMA
 from cgtp_data.store.manifest import Manifest, ShardEntry, read_manifest
@@ -60,8 +60,9 @@ from cgtp_data.store.writer import TMP_SUFFIX, file_sha256
 
 logger = logging.getLogger(__name__)
 
-DEFAULT_SCHEMA_DIR: Final = Path(cgtp_data.__file__).resolve().parent.parent / "data_schemas"
-"""``data_schemas/`` of a source checkout (the versioned schema snapshots)."""
+DEFAULT_SCHEMA_DIR: Final = data_schemas_dir()
+"""The versioned schema snapshots of this installation: ``data_schemas/`` of a checkout, package data of a
+wheel (see :mod:`cgtp_data.resources`)."""
 
 RowGroupCallback = Callable[[int], None]
 """Called with the number of rows after each row group is checked (progress bars)."""
@@ -537,6 +538,12 @@ def validate_store(path: Path | str, checksums: bool = True, content: bool = Tru
             report.rows_checked += table.num_rows
             if on_row_group is not None:
                 on_row_group(table.num_rows)
+    if not manifest.shards:
+        report.add("rows", f"the store holds no samples ({manifest.num_errors} source(s) failed: cgtp-shards errors"
+                   f" {store}); nothing can be trained or evaluated on it")
+    if not manifest.complete:
+        report.notes.append("the manifest is not complete: a run is in progress or was interrupted (rerun it to"
+                            " finish); the listed shards are whole")
     if not content:
         report.notes.append("content checks (finite, labels, unique ids) skipped (--no-content)")
     if not checksums:
