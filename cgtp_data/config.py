@@ -15,7 +15,13 @@ from pathlib import Path
 from typing import Any, Final
 
 from cgtp_data.errors import ConfigError
+from cgtp_data.store.layout import StoreConfig
 from cgtp_data.store.schema import StoreDims
+
+__all__ = [
+    "PIPELINES_DIR", "FeatureConfig", "PreprocessConfig", "StoreConfig", "default_config_path",
+    "load_preprocess_config", "preprocess_config_from_dict", "with_overrides",
+]
 
 PIPELINES_DIR: Final = Path(__file__).resolve().parent.parent / "pipelines"
 """Where the declarative configs live in a source checkout; also shipped as package data."""
@@ -91,29 +97,6 @@ class FeatureConfig:
         for ok, message in checks:
             if not ok:
                 raise ConfigError(f"[features] {message}")
-
-
-@dataclass(frozen=True)
-class StoreConfig:
-    """How shards are laid out on disk.
-
-    Attributes:
-        rows_per_shard: a shard is closed after this many rows.
-        rows_per_row_group: rows per Parquet row group (the streaming unit of readers).
-        compression: Parquet codec.
-        compression_level: codec level.
-    """
-
-    rows_per_shard: int = 4096
-    rows_per_row_group: int = 256
-    compression: str = "zstd"
-    compression_level: int = 1
-
-    def validate(self) -> None:
-        if self.rows_per_shard < 1 or self.rows_per_row_group < 1:
-            raise ConfigError("[store] rows_per_shard and rows_per_row_group must be >= 1")
-        if self.rows_per_row_group > self.rows_per_shard:
-            raise ConfigError("[store] rows_per_row_group must not exceed rows_per_shard")
 
 
 @dataclass(frozen=True)

@@ -10,12 +10,12 @@ import math
 import re
 from collections.abc import Mapping
 from dataclasses import asdict, dataclass
-from pathlib import Path
 from typing import Any, Final
 
 import numpy as np
 import pyarrow as pa
 
+from cgtp_data.store.fs import StoreRoot
 from cgtp_data.store.reader import FeatureStore
 from cgtp_data.store.schema import AGENT_COLUMNS, FLAG_INTERSECTION, TOP_FIELDS, StoreDims
 
@@ -43,7 +43,7 @@ class ShardListing:
 def list_shards(store: FeatureStore) -> list[ShardListing]:
     """Every sample shard of the manifest, sorted by path."""
     return [
-        ShardListing(s.path, s.num_rows, s.num_bytes, s.num_row_groups, (store.path / s.path).is_file())
+        ShardListing(s.path, s.num_rows, s.num_bytes, s.num_row_groups, store.root.is_file(s.path))
         for s in store.shards
     ]
 
@@ -82,8 +82,8 @@ class StoreInfo:
         return asdict(self)
 
 
-def _tree_bytes(root: Path) -> int:
-    return sum(p.stat().st_size for p in sorted(root.rglob("*")) if p.is_file())
+def _tree_bytes(root: StoreRoot) -> int:
+    return sum(root.size(rel) for rel in root.list_files())
 
 
 def store_info(store: FeatureStore) -> StoreInfo:
@@ -108,7 +108,7 @@ def store_info(store: FeatureStore) -> StoreInfo:
         num_error_files=len(m.error_shards),
         num_errors=m.num_errors,
         shard_bytes=m.num_bytes,
-        size_on_disk_bytes=_tree_bytes(store.path),
+        size_on_disk_bytes=_tree_bytes(store.root),
         bytes_per_sample=(m.num_bytes / n) if n else None,
     )
 

@@ -8,8 +8,11 @@ Layout of a store directory::
       errors/errors-c<chunk>-<seq>.parquet     the error table (file, reason, stage, ...)
       progress/                   per-chunk journals of finished sources (resume)
 
-The manifest lists every shard with rows, bytes and sha256. It is rewritten after each shard
-closes, so a killed run leaves a manifest that describes exactly the complete shards on disk.
+The manifest lists every shard with rows, bytes and sha256. Only the driver of a preprocessing run
+writes it, rebuilt from the chunk journals (after each chunk, every few seconds, and at the end), and
+it is replaced atomically (rename locally, one PUT on object stores), so at every moment it lists only
+complete shards. A store can be a local folder or an object-store prefix (``s3://bucket/st``, see
+``store/fs.py``); readers follow the manifest and never list the folder or bucket.
 """
 
 from __future__ import annotations
@@ -21,6 +24,7 @@ from pathlib import Path
 from typing import Any, Final
 
 from cgtp_data.errors import StoreError
+from cgtp_data.store.fs import StoreRoot, open_root
 from cgtp_data.store.schema import SCHEMA_VERSION, StoreDims
 
 MANIFEST_NAME: Final = "manifest.json"
@@ -99,29 +103,28 @@ class Manifest:
             raise StoreError(f"{where}: not a valid CGTP manifest ({exc})") from exc
 
 
-def read_manifest(store: Path) -> Manifest:
-    """Load ``store/manifest.json``.
+StoreLocation = Path | str | StoreRoot
+"""A store: a local folder, a URL (``s3://bucket/prefix``, ``file:///...``) or an opened root."""
+
+
+def read_manifest(store: StoreLocation | os.PathLike[str]) -> Manifest:
+    """Load ``store/manifest.json`` (local folder or URL).
 
     Raises:
-        StoreError: missing or invalid manifest, naming the path.
+        StoreError: missing or invalid manifest, naming the path; a URL with no installed filesystem.
     """
-    path = Path(store) / MANIFEST_NAME
+    root = open_root(store)
+    where = root.location(MANIFEST_NAME)
     try:
-        text = path.read_text()
-    except FileNotFoundError as exc:
-        raise StoreError(f"{path}: no manifest; is {store} a CGTP feature store?") from exc
-    return Manifest.from_json(text, str(path))
+        text = root.read_text(MANIFEST_NAME)
+    except (FileNotFoundError, NotADirectoryError) as exc:
+        raise StoreError(f"{where}: no manifest; is {root.url} a CGTP feature store?") from exc
+    return Manifest.from_json(text, where)
 
 
-def write_manifest(store: Path, manifest: Manifest) -> None:
-    """Write the manifest atomically (temp file, fsync, rename)."""
-    path = Path(store) / MANIFEST_NAME
-    tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "w") as fh:
-        fh.write(manifest.to_json())
-        fh.flush()
-        os.fsync(fh.fileno())
-    os.replace(tmp, path)
+def write_manifest(store: StoreLocation | os.PathLike[str], manifest: Manifest) -> None:
+    """Write the manifest atomically (temp file, fsync, rename; one PUT on object stores)."""
+    open_root(store).write_text(MANIFEST_NAME, manifest.to_json())
 
 
 def new_manifest(dataset: str, split: str, config_hash: str, code_version: str,

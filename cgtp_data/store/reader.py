@@ -6,7 +6,9 @@ splits the list of :class:`RowGroupRef` across DataLoader workers and distribute
 the ``cgtp-shards`` CLI lists, shows and validates stores through :class:`FeatureStore`.
 
 Only shards listed in the manifest are read: files still being written (``*.tmp``) and files a
-killed run committed without recording them never appear.
+killed run committed without recording them never appear. The store may be a local folder or a
+URL (``s3://bucket/st``, ``gs://...``; see ``store/fs.py``): the manifest says what exists, so the
+reader never lists a bucket.
 
 Example::
 
@@ -31,6 +33,7 @@ import pyarrow.parquet as pq
 
 from cgtp_data.errors import SchemaMismatchError, StoreError
 from cgtp_data.store.errors_table import ERROR_SCHEMA
+from cgtp_data.store.fs import StoreRoot, open_root
 from cgtp_data.store.manifest import MANIFEST_NAME, Manifest, ShardEntry, read_manifest
 from cgtp_data.store.schema import (
     KNOWN_SCHEMA_VERSIONS,
@@ -41,7 +44,6 @@ from cgtp_data.store.schema import (
     decode_batch,
     sample_schema,
 )
-from cgtp_data.store.writer import file_sha256
 
 logger = logging.getLogger(__name__)
 
@@ -67,24 +69,29 @@ class FeatureStore:
     """A feature store opened for reading.
 
     Args:
-        path: the store directory (holding ``manifest.json``).
+        path: the store: a directory holding ``manifest.json``, a URL (``s3://bucket/st``) or a
+            :class:`~cgtp_data.store.fs.StoreRoot`.
+
+    Attributes:
+        root: where the bytes are. path: the local folder (a ``Path``), or the URL (a ``str``).
 
     Raises:
         StoreError: no or invalid manifest.
         SchemaMismatchError: a schema version this code does not read.
     """
 
-    def __init__(self, path: Path | str) -> None:
-        self.path = Path(path)
-        self.manifest: Manifest = read_manifest(self.path)
+    def __init__(self, path: Path | str | StoreRoot) -> None:
+        self.root = open_root(path)
+        self.path: Path | str = self.root.local_path if self.root.is_local else self.root.url
+        self.manifest: Manifest = read_manifest(self.root)
         check_schema_version(
-            {META_SCHEMA_VERSION: str(self.manifest.schema_version).encode()}, str(self.path / MANIFEST_NAME)
+            {META_SCHEMA_VERSION: str(self.manifest.schema_version).encode()}, self.root.location(MANIFEST_NAME)
         )
         self._files: dict[int, pq.ParquetFile] = {}
         self._row_groups: list[RowGroupRef] | None = None
 
     @classmethod
-    def open(cls, path: Path | str) -> FeatureStore:
+    def open(cls, path: Path | str | StoreRoot) -> FeatureStore:
         return cls(path)
 
     # ----------------------------------------------------------------------------- metadata
@@ -109,15 +116,16 @@ class FeatureStore:
     def __len__(self) -> int:
         return self.num_samples
 
-    def shard_path(self, shard: int | ShardEntry) -> Path:
+    def shard_path(self, shard: int | ShardEntry) -> str:
+        """Where a shard is: a local path or a URL (a string either way)."""
         entry = self.shards[shard] if isinstance(shard, int) else shard
-        return self.path / entry.path
+        return self.root.location(entry.path)
 
     def _file(self, shard: int) -> pq.ParquetFile:
         if shard not in self._files:
             path = self.shard_path(shard)
             try:
-                pf = pq.ParquetFile(path)
+                pf = self.root.parquet_file(self.shards[shard].path)
             except FileNotFoundError as exc:
                 raise StoreError(f"{path}: listed in the manifest but missing; run cgtp-shards validate") from exc
             except (OSError, pa.ArrowInvalid) as exc:
@@ -211,7 +219,8 @@ class FeatureStore:
 
     def read_errors(self) -> pa.Table:
         """The whole error table (file, key, stage, error type, reason, scene id); small by nature."""
-        tables = [pq.read_table(self.path / e.path) for e in sorted(self.manifest.error_shards, key=lambda e: e.path)]
+        tables = [self.root.parquet_file(e.path).read()
+                  for e in sorted(self.manifest.error_shards, key=lambda e: e.path)]
         if not tables:
             return ERROR_SCHEMA.empty_table()
         return pa.concat_tables(tables).cast(ERROR_SCHEMA)
@@ -224,15 +233,14 @@ class FeatureStore:
         """
         problems: list[str] = []
         for entry in [*self.manifest.shards, *self.manifest.error_shards]:
-            path = self.path / entry.path
-            if not path.is_file():
+            if not self.root.is_file(entry.path):
                 problems.append(f"{entry.path}: missing")
                 continue
-            size = path.stat().st_size
+            size = self.root.size(entry.path)
             if size != entry.num_bytes:
                 problems.append(f"{entry.path}: {size} bytes, manifest says {entry.num_bytes}")
             try:
-                pf = pq.ParquetFile(path)
+                pf = self.root.parquet_file(entry.path)
             except (OSError, pa.ArrowInvalid) as exc:
                 problems.append(f"{entry.path}: unreadable ({exc})")
                 continue
@@ -247,7 +255,7 @@ class FeatureStore:
                     check_schema_version(pf.schema_arrow.metadata, entry.path)
                 except SchemaMismatchError as exc:
                     problems.append(str(exc))
-            if checksums and file_sha256(path) != entry.sha256:
+            if checksums and self.root.sha256(entry.path) != entry.sha256:
                 problems.append(f"{entry.path}: sha256 differs from the manifest")
         return problems
 
@@ -278,7 +286,7 @@ class FeatureStore:
         return total.hexdigest()
 
 
-def open_store(path: Path | str) -> FeatureStore:
+def open_store(path: Path | str | StoreRoot) -> FeatureStore:
     """Open a feature store for reading (see :class:`FeatureStore`)."""
     return FeatureStore(path)
 

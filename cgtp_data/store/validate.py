@@ -38,6 +38,7 @@ import pyarrow.parquet as pq
 import cgtp_data
 from cgtp_data.errors import CgtpError
 from cgtp_data.store.errors_table import ERROR_SCHEMA
+from cgtp_data.store.fs import TMP_SUFFIX, StoreRoot, open_root
 from cgtp_data.store.manifest import Manifest, ShardEntry, read_manifest
 from cgtp_data.store.schema import (
     AGENT_COLUMNS,
@@ -53,7 +54,6 @@ from cgtp_data.store.schema import (
     sample_schema,
     schema_to_json,
 )
-from cgtp_data.store.writer import TMP_SUFFIX, file_sha256
 
 logger = logging.getLogger(__name__)
 
@@ -333,25 +333,24 @@ def _check_rows(arrays: Mapping[str, np.ndarray], dims: StoreDims, shard: str, f
 
 # --------------------------------------------------------------------------- files
 def _check_entry_file(
-    store: Path, entry: ShardEntry, checksums: bool, report: ValidationReport
+    store: StoreRoot, entry: ShardEntry, checksums: bool, report: ValidationReport
 ) -> pq.ParquetFile | None:
     """Existence, size, checksum, footer, rows and row groups of one listed file; the open file or None."""
-    path = store / entry.path
-    if not path.is_file():
+    if not store.is_file(entry.path):
         report.add("missing_file", "listed in the manifest but not on disk; reprocess or drop it from the manifest",
                    entry.path)
         return None
-    size = path.stat().st_size
+    size = store.size(entry.path)
     if size != entry.num_bytes:
         report.add("size", f"{size} bytes on disk, the manifest says {entry.num_bytes} (truncated or rewritten)",
                    entry.path)
     if checksums:
-        digest = file_sha256(path)
+        digest = store.sha256(entry.path)
         if digest != entry.sha256:
             report.add("checksum", f"sha256 {digest[:16]}... differs from the manifest's {entry.sha256[:16]}...",
                        entry.path)
     try:
-        pf = pq.ParquetFile(path)
+        pf = store.parquet_file(entry.path)
     except (OSError, pa.ArrowException) as exc:
         report.add("readable", f"not a readable Parquet file ({exc})", entry.path)
         return None
@@ -412,13 +411,11 @@ def _check_shard_schema(pf: pq.ParquetFile, entry: ShardEntry, manifest: Manifes
     return decodable
 
 
-def _unlisted_files(store: Path, manifest: Manifest, report: ValidationReport) -> None:
+def _unlisted_files(store: StoreRoot, manifest: Manifest, report: ValidationReport) -> None:
+    """Report files the manifest does not list (a check of the tool, not how readers decide what exists)."""
     listed = {s.path for s in manifest.shards} | {s.path for s in manifest.error_shards}
     tmp = []
-    for path in sorted(store.rglob("*")):
-        if not path.is_file():
-            continue
-        rel = path.relative_to(store).as_posix()
+    for rel in store.list_files():
         if rel.endswith(TMP_SUFFIX):
             tmp.append(rel)
         elif rel.endswith(".parquet") and rel not in listed:
@@ -448,7 +445,7 @@ def _iter_row_groups(pf: pq.ParquetFile, entry: ShardEntry,
         first += n
 
 
-def validate_store(path: Path | str, checksums: bool = True, content: bool = True,
+def validate_store(path: Path | str | StoreRoot, checksums: bool = True, content: bool = True,
                    schema_dir: Path | None = None, on_row_group: RowGroupCallback | None = None) -> ValidationReport:
     """Run every check of the module docstring over the store at ``path``.
 
@@ -461,8 +458,13 @@ def validate_store(path: Path | str, checksums: bool = True, content: bool = Tru
     Returns:
         The report; ``report.ok`` is True when no problem was found. Never raises for a broken store.
     """
-    store = Path(path)
-    report = ValidationReport(store=str(store))
+    try:
+        store = open_root(path)
+    except CgtpError as exc:
+        report = ValidationReport(store=str(path))
+        report.add("manifest", str(exc))
+        return report
+    report = ValidationReport(store=store.url)
     try:
         manifest = read_manifest(store)
     except CgtpError as exc:
@@ -519,7 +521,7 @@ def validate_store(path: Path | str, checksums: bool = True, content: bool = Tru
             report.add("schema", f"error table columns {pf.schema_arrow.names}, expected {ERROR_SCHEMA.names}",
                        entry.path)
         error_rows += pf.metadata.num_rows
-    if error_rows != manifest.num_errors and all((store / e.path).is_file() for e in manifest.error_shards):
+    if error_rows != manifest.num_errors and all(store.is_file(e.path) for e in manifest.error_shards):
         report.add("rows", f"error table holds {error_rows} rows, the manifest counts {manifest.num_errors}")
     return report
 

@@ -3,10 +3,12 @@
 :class:`ShardWriter` is a context manager. It casts every batch to the store schema
 (:func:`~cgtp_data.store.schema.samples_to_record_batch`; pandas never guesses a type), writes
 zstd row groups of ``StoreConfig.rows_per_row_group`` rows, and rolls to a new file after
-``StoreConfig.rows_per_shard`` rows. Each file is written as ``<name>.tmp``, fsynced, then renamed
-(``os.replace``) to its final, deterministic name, so a crash never leaves a partial file under
-a shard's name. Every closed file is reported as a :class:`~cgtp_data.store.manifest.ShardEntry`
-(rows, bytes, sha256, row groups), to a callback and in :attr:`ShardWriter.entries`.
+``StoreConfig.rows_per_shard`` rows. Each file is written to a spool file (``<name>.tmp`` next to
+it on local disk), fsynced, then committed under its final, deterministic name by the store's
+:class:`~cgtp_data.store.fs.StoreRoot` (``os.replace`` locally, one whole-object upload on object
+stores), so a crash never leaves a partial file under a shard's name. Every closed file is
+reported as a :class:`~cgtp_data.store.manifest.ShardEntry` (rows, bytes, sha256, row groups), to a
+callback and in :attr:`ShardWriter.entries`.
 
 :class:`ErrorTableWriter` writes the error table (``store/errors_table.py`` schema) the same way.
 
@@ -18,9 +20,7 @@ repeat along a lane); the rest is plain. pyarrow, DuckDB and polars all read the
 
 from __future__ import annotations
 
-import hashlib
 import logging
-import os
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -30,16 +30,14 @@ from typing import Final, Self
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from cgtp_data.config import StoreConfig
 from cgtp_data.errors import StoreError
 from cgtp_data.store.errors_table import ERROR_SCHEMA
+from cgtp_data.store.fs import TMP_SUFFIX, StoreRoot, file_sha256, open_root
+from cgtp_data.store.layout import StoreConfig
 from cgtp_data.store.manifest import ShardEntry
 from cgtp_data.store.schema import Sample, samples_to_record_batch
 
 logger = logging.getLogger(__name__)
-
-TMP_SUFFIX: Final = ".tmp"
-"""Suffix of files being written; readers and the manifest never list them."""
 
 PARQUET_SUFFIX: Final = ".parquet"
 
@@ -105,35 +103,12 @@ def encoding_options(schema: pa.Schema) -> dict[str, object]:
     return {"use_byte_stream_split": floats, "use_dictionary": dictionary, "write_statistics": stats}
 
 
-def file_sha256(path: Path) -> str:
-    """Hex sha256 of a file's bytes (read in 1 MiB blocks)."""
-    digest = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for block in iter(lambda: fh.read(1 << 20), b""):
-            digest.update(block)
-    return digest.hexdigest()
-
-
-def _fsync_dir(path: Path) -> None:
-    """Make a rename durable (POSIX); a no-op where directories cannot be opened."""
-    try:
-        fd = os.open(path, os.O_RDONLY)
-    except OSError:
-        return
-    try:
-        os.fsync(fd)
-    except OSError:
-        pass  # some filesystems refuse fsync on a directory; the rename itself is still atomic
-    finally:
-        os.close(fd)
-
-
 class _ParquetRoller:
     """Shared machinery: buffered batches -> row groups -> atomically committed files."""
 
     def __init__(
         self,
-        root: Path,
+        root: Path | str | StoreRoot,
         name_fn: NameFn,
         schema: pa.Schema,
         store: StoreConfig,
@@ -141,7 +116,7 @@ class _ParquetRoller:
         on_close: ShardCallback | None,
     ) -> None:
         store.validate()
-        self.root = Path(root)
+        self.root = open_root(root)
         self.schema = schema
         self.store = store
         self._name_fn = name_fn
@@ -170,9 +145,7 @@ class _ParquetRoller:
 
     def _open(self) -> None:
         rel = self._name_fn(self._seq)
-        final = self.root / rel
-        final.parent.mkdir(parents=True, exist_ok=True)
-        tmp = final.with_name(final.name + TMP_SUFFIX)
+        tmp = self.root.spool(rel)
         self._writer = pq.ParquetWriter(
             tmp,
             self.schema,
@@ -229,9 +202,6 @@ class _ParquetRoller:
             raise StoreError("no open shard to commit")
         self._writer.close()
         self._writer = None
-        with open(self._tmp, "rb+") as fh:
-            os.fsync(fh.fileno())
-        final = self.root / self._final
         entry = ShardEntry(
             path=self._final,
             num_rows=self._rows_in_file,
@@ -239,8 +209,7 @@ class _ParquetRoller:
             sha256=file_sha256(self._tmp),
             num_row_groups=self._groups_in_file,
         )
-        os.replace(self._tmp, final)
-        _fsync_dir(final.parent)
+        self.root.commit(self._tmp, self._final)  # rename locally, one upload on object stores
         logger.debug("committed %s (%d rows, %d bytes)", entry.path, entry.num_rows, entry.num_bytes)
         self._tmp = self._final = None
         self._rows_in_file = self._groups_in_file = 0
@@ -259,7 +228,7 @@ class _ParquetRoller:
                 logger.warning("closing aborted shard %s: %s", self._tmp, exc)
             self._writer = None
         if self._tmp is not None:
-            self._tmp.unlink(missing_ok=True)
+            self.root.discard(self._tmp)
         self._tmp = self._final = None
         self._pending = []
         self._pending_rows = 0
@@ -290,7 +259,8 @@ class ShardWriter(_CommitOnExit):
     """Write samples into atomically committed, rolling Parquet shards.
 
     Args:
-        root: the store directory; shard paths are relative to it.
+        root: the store: a directory, a URL or a :class:`~cgtp_data.store.fs.StoreRoot`; shard paths are
+            relative to it.
         name_fn: sequence number -> relative path of that shard, e.g.
             ``lambda seq: f"shards/train-c00003-{seq:03d}.parquet"`` (deterministic names).
         schema: the store schema (``sample_schema(dims, config_hash)``, with its metadata).
@@ -304,7 +274,7 @@ class ShardWriter(_CommitOnExit):
 
     def __init__(
         self,
-        root: Path,
+        root: Path | str | StoreRoot,
         name_fn: NameFn,
         schema: pa.Schema,
         store: StoreConfig,
@@ -366,7 +336,7 @@ class ErrorTableWriter(_CommitOnExit):
 
     def __init__(
         self,
-        root: Path,
+        root: Path | str | StoreRoot,
         name_fn: NameFn,
         first_seq: int = 0,
         on_file_closed: ShardCallback | None = None,
@@ -414,3 +384,6 @@ class ErrorTableWriter(_CommitOnExit):
         self._records = []
         self._roller.abort()
 
+
+__all__ = ["PARQUET_SUFFIX", "TMP_SUFFIX", "ErrorRecord", "ErrorTableWriter", "ShardWriter", "encoding_options",
+           "file_sha256"]
