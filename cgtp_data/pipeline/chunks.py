@@ -6,16 +6,17 @@ out); ``run_chunk`` drives it over a chunk, writes shards and error rows, and jo
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 import os
 import resource
+import threading
 import time
 import traceback
 from collections import Counter
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Final
 
 from cgtp_data.config import FeatureConfig, PreprocessConfig
@@ -32,16 +33,18 @@ from cgtp_data.errors import (
     Stage,
 )
 from cgtp_data.pipeline import journal as _journal
+from cgtp_data.pipeline.inputs import stage_input
 from cgtp_data.pipeline.journal import (
     Journal,
+    chunk_lock,
     error_shard_name,
     journal_name,
     live_name,
     read_journal,
-    refresh_manifest,
     shard_name,
 )
 from cgtp_data.scene import Scene
+from cgtp_data.store.fs import StoreRoot, open_root
 from cgtp_data.store.manifest import ERRORS_DIR, SHARDS_DIR, ShardEntry
 from cgtp_data.store.schema import Sample, sample_schema, samples_to_record_batch
 from cgtp_data.store.writer import ErrorRecord, ErrorTableWriter, ShardWriter
@@ -56,7 +59,8 @@ TARGET_CHUNKS: Final = 16
 MIN_CHUNK_SOURCES: Final = 64
 """Smallest chunk, so tiny stores do not become many tiny shards."""
 LIVE_INTERVAL_S: Final = 0.5
-"""How often a worker publishes its progress count for the parent's progress bar."""
+"""How often a worker publishes its progress count for the parent's progress bar (local stores only:
+on object stores the driver follows the journals instead)."""
 
 
 def _failure(source: SceneSource, stage: Stage, exc: BaseException, scene_id: str | None = None) -> ErrorRecord:
@@ -153,13 +157,17 @@ class ChunkTask:
     """One unit of work: a chunk of sources into its own shards. Picklable; runs anywhere the store is.
 
     Attributes:
-        store: store directory. chunk: chunk index. sources: the chunk's sources, sorted.
+        store: the store, as an absolute path or a URL (a string: it travels to other machines).
+        chunk: chunk index. sources: the chunk's sources, sorted.
         config: the whole preprocessing config. config_hash: its hash with the code version.
         adapter_cls / adapter_options: how a worker builds (once) its dataset adapter.
         featurize: the per-scene feature function (None: ``build_sample``).
+        raw_url / map_url: the ``--raw-dir`` / ``--map-dir`` URLs when they are URLs: the worker then
+            stages them on its own machine (:mod:`cgtp_data.pipeline.inputs`) and reads the sources
+            (``relative`` to the raw dir) from there.
     """
 
-    store: Path
+    store: str
     chunk: int
     sources: tuple[SceneSource, ...]
     config: PreprocessConfig
@@ -167,6 +175,8 @@ class ChunkTask:
     adapter_cls: type[DatasetAdapter]
     adapter_options: AdapterOptions
     featurize: Featurize | None = None
+    raw_url: str | None = None
+    map_url: str | None = None
 
 
 @dataclass(frozen=True)
@@ -191,17 +201,23 @@ class ChunkResult:
 
 
 _WORKER_ADAPTER: dict[tuple[str, AdapterOptions], DatasetAdapter] = {}
+_WORKER_ADAPTER_LOCK = threading.Lock()
 
 
 def worker_adapter(cls: type[DatasetAdapter], options: AdapterOptions) -> DatasetAdapter:
-    """The adapter of this worker process, built once (its maps parsed once) and reused by every chunk."""
+    """The adapter of this worker process, built once (its maps parsed once) and reused by every chunk.
+
+    The cache is per process, so it holds for joblib's loky workers and Dask's worker processes alike
+    (a Dask worker keeps its process across tasks). Thread-safe, for Dask workers with several threads.
+    """
     key = (f"{cls.__module__}.{cls.__qualname__}", options)
-    adapter = _WORKER_ADAPTER.get(key)
-    if adapter is None:
-        _WORKER_ADAPTER.clear()  # one adapter per worker: drop another run's maps
-        adapter = cls(options)
-        _WORKER_ADAPTER[key] = adapter
-    return adapter
+    with _WORKER_ADAPTER_LOCK:
+        adapter = _WORKER_ADAPTER.get(key)
+        if adapter is None:
+            _WORKER_ADAPTER.clear()  # one adapter per worker: drop another run's maps
+            adapter = cls(options)
+            _WORKER_ADAPTER[key] = adapter
+        return adapter
 
 
 def _default_featurize() -> Featurize:
@@ -214,8 +230,15 @@ def _peak_rss_bytes() -> int:
     return int(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss) * 1024  # Linux reports KiB
 
 
-def _remove_orphans(store: Path, journal: Journal, split: str) -> None:
-    """Delete this chunk's files the journal does not name (renamed just before a kill, or ``.tmp``)."""
+def _remove_orphans(root: StoreRoot, journal: Journal, split: str) -> None:
+    """Delete this chunk's files the journal does not name (renamed just before a kill, or ``.tmp``).
+
+    Local stores only. On object stores an unjournalled object is left alone: it is not part of the
+    store (nothing lists it), and the chunk's rerun writes the same bytes under the same name.
+    """
+    if not root.is_local:
+        return
+    store = root.local_path
     known = {s.path for s in journal.shards} | {s.path for s in journal.error_shards}
     patterns = [
         (store / SHARDS_DIR, f"{split}-c{journal.chunk:05d}-*"),
@@ -232,18 +255,18 @@ def _remove_orphans(store: Path, journal: Journal, split: str) -> None:
 class _ChunkRun:
     """State of one chunk while it runs inside a worker."""
 
-    def __init__(self, task: ChunkTask) -> None:
+    def __init__(self, task: ChunkTask, root: StoreRoot) -> None:
         self.task = task
-        self.store = Path(task.store)
+        self.root = root
         cfg = task.config
         self.split = cfg.split
         digest = _sources_digest(task.sources)
-        journal = read_journal(self.store, task.chunk)
+        journal = read_journal(root, task.chunk)
         if journal is None:
             journal = Journal(task.chunk, task.config_hash, digest, len(task.sources))
         elif journal.config_hash != task.config_hash or journal.sources_digest != digest:
             raise ConfigMismatchError(
-                f"{self.store / journal_name(task.chunk)}: written by another config or source list"
+                f"{root.location(journal_name(task.chunk))}: written by another config or source list"
                 f" (config {journal.config_hash}, this run {task.config_hash}); rerun with --overwrite"
             )
         self.journal = journal
@@ -254,7 +277,10 @@ class _ChunkRun:
         self._last_live = 0.0
 
     def commit(self, entry: ShardEntry | None, errors: ErrorTableWriter, complete: bool) -> None:
-        """Record a committed shard (and flush pending errors with it) in the journal, then the manifest."""
+        """Record a committed shard (and flush pending errors with it) in the journal.
+
+        The journal is written after the files it lists; the driver then lists them in the manifest.
+        """
         error_entry = errors.flush()
         if entry is not None:
             self.journal.shards.append(entry)
@@ -263,8 +289,7 @@ class _ChunkRun:
         self.journal.done_keys.extend(self.uncommitted_keys)
         self.uncommitted_keys = []
         self.journal.complete = complete
-        _journal._atomic_write_text(self.store / journal_name(self.task.chunk), self.journal.to_json())
-        refresh_manifest(self.store)
+        _journal._atomic_write_text(self.root, journal_name(self.task.chunk), self.journal.to_json())
 
     def record_error(self, errors: ErrorTableWriter, record: ErrorRecord) -> None:
         errors.write(record)
@@ -274,9 +299,11 @@ class _ChunkRun:
         self.journal.failures[category] = self.journal.failures.get(category, 0) + 1
 
     def publish_live(self, count: int, force: bool = False) -> None:
+        if not self.root.is_local:
+            return
         now = time.monotonic()
         if force or now - self._last_live >= LIVE_INTERVAL_S:
-            _journal._atomic_write_text(self.store / live_name(self.task.chunk), str(count), fsync=False)
+            _journal._atomic_write_text(self.root, live_name(self.task.chunk), str(count), fsync=False)
             self._last_live = now
 
 
@@ -303,13 +330,37 @@ def _write_samples(writer: ShardWriter, errors: ErrorTableWriter, run: _ChunkRun
     writer.write_batch(batch)
 
 
+def _staged(task: ChunkTask) -> tuple[AdapterOptions, tuple[SceneSource, ...]]:
+    """Adapter options and sources pointing at this machine's staged copy of URL inputs."""
+    if task.raw_url is None and task.map_url is None:
+        return task.adapter_options, task.sources
+    options = task.adapter_options
+    sources = task.sources
+    if task.raw_url is not None:
+        raw = stage_input(task.raw_url)
+        assert raw is not None
+        options = dataclasses.replace(options, raw_dir=raw)
+        sources = tuple(dataclasses.replace(s, path=raw / s.relative) for s in sources)
+    if task.map_url is not None:
+        options = dataclasses.replace(options, map_dir=stage_input(task.map_url))
+    return options, sources
+
+
 def run_chunk(task: ChunkTask) -> ChunkResult:
     """Process one chunk: skip journalled sources, write the rest into the chunk's shards, journal each commit.
 
+    Holds the chunk's lock (:func:`~cgtp_data.pipeline.journal.chunk_lock`) for the whole task, so a
+    retry of the chunk elsewhere resumes from this attempt's journal instead of racing it.
     Memory: at most one row group of samples is buffered. Runs in a worker process (or serially).
     """
+    root = open_root(task.store)
+    with chunk_lock(root, task.chunk):
+        return _run_chunk(task, root)
+
+
+def _run_chunk(task: ChunkTask, root: StoreRoot) -> ChunkResult:
     start = time.perf_counter()
-    run = _ChunkRun(task)
+    run = _ChunkRun(task, root)
     journal = run.journal
     store_cfg = task.config.store
     skipped = len(journal.done_keys)
@@ -317,17 +368,18 @@ def run_chunk(task: ChunkTask) -> ChunkResult:
         run.publish_live(journal.num_sources, force=True)
         return ChunkResult(task.chunk, skipped, 0, 0, 0, {}, time.perf_counter() - start, os.getpid(),
                            _peak_rss_bytes())
-    _remove_orphans(run.store, journal, run.split)
+    _remove_orphans(root, journal, run.split)
+    options, sources = _staged(task)
     done = set(journal.done_keys)
-    todo = [s for s in task.sources if s.key not in done]
-    adapter = worker_adapter(task.adapter_cls, task.adapter_options)
+    todo = [s for s in sources if s.key not in done]
+    adapter = worker_adapter(task.adapter_cls, options)
     featurize = task.featurize or _default_featurize()
     schema = sample_schema(task.config.features.store_dims(), task.config_hash)
-    errors = ErrorTableWriter(run.store, lambda seq: error_shard_name(task.chunk, seq),
+    errors = ErrorTableWriter(root, lambda seq: error_shard_name(task.chunk, seq),
                               first_seq=len(journal.error_shards), store=store_cfg)
     # The journal commit happens inside the writer's roll, i.e. right after each shard's rename.
     writer = ShardWriter(
-        run.store,
+        root,
         lambda seq: shard_name(run.split, task.chunk, seq),
         schema,
         store_cfg,

@@ -1,4 +1,4 @@
-"""Executors: how chunk tasks are run (serially, or in worker processes through joblib).
+"""Executors: how chunk tasks are run (serially, in worker processes through joblib, or on a Dask cluster).
 
 Every executor runs the same picklable, pure chunk function (:func:`cgtp_data.pipeline.chunks.run_chunk`)
 over the same chunks, so the store's files and rows do not depend on which one ran them.
@@ -6,8 +6,18 @@ over the same chunks, so the store's files and rows do not depend on which one r
 
 from __future__ import annotations
 
+import logging
+import os
+import uuid
 from collections.abc import Callable, Iterator, Sequence
-from typing import Protocol, TypeVar
+from typing import Any, Final, Protocol, TypeVar
+
+from cgtp_data.errors import ConfigError
+
+logger = logging.getLogger(__name__)
+
+EXECUTORS: Final = ("auto", "serial", "joblib", "dask")
+"""Names accepted by :func:`make_executor` (``cgtp-preprocess --executor``)."""
 
 T = TypeVar("T")
 R = TypeVar("R")
@@ -51,6 +61,118 @@ class JoblibExecutor:
         yield from parallel(delayed(fn)(item) for item in items)
 
 
-def make_executor(num_workers: int) -> Executor:
-    """Serial for 1 worker, joblib otherwise."""
-    return SerialExecutor() if num_workers <= 1 else JoblibExecutor(num_workers)
+class DaskExecutor:
+    """Chunk tasks as futures on a Dask cluster (``distributed``): an existing one, or a LocalCluster.
+
+    Args:
+        scheduler: ``tcp://host:8786`` (or any address ``distributed.Client`` takes), or the path of a
+            scheduler file (``dask scheduler --scheduler-file``, dask-jobqueue); None starts a
+            ``LocalCluster`` of ``n_workers`` processes with one thread each on 127.0.0.1.
+        n_workers: LocalCluster size (ignored with ``scheduler``).
+        window: tasks in flight per worker thread (the rest wait in the driver, so the scheduler
+            never holds the whole plan of a 500k-scene run).
+
+    Tasks are submitted with ``pure=False`` and no retries on exceptions (a chunk that raises fails
+    the same way twice). A worker that *dies* mid-task is another matter: the scheduler reruns the
+    task on another worker (up to ``distributed.scheduler.allowed-failures`` times), and the rerun
+    resumes from the chunk's journal, so no row is written twice. Every worker must see the raw data
+    and the store at the same paths or URLs as the driver (see ``docs/scale.md``).
+    """
+
+    def __init__(self, scheduler: str | None = None, n_workers: int = 1, window: int = 2) -> None:
+        if n_workers < 1:
+            raise ValueError(f"n_workers must be >= 1, got {n_workers}")
+        self.scheduler = scheduler
+        self.n_workers = n_workers
+        self.window = max(1, window)
+        self._num_workers: int | None = None
+        self._client: Any = None
+        self._cluster: Any = None
+
+    @property
+    def num_workers(self) -> int:
+        """Worker threads of the cluster (LocalCluster: ``n_workers``; else counted on first connect)."""
+        if self._num_workers is None:
+            if self.scheduler is None:
+                return self.n_workers
+            self._connect()
+        assert self._num_workers is not None
+        return self._num_workers
+
+    def _connect(self) -> Any:
+        if self._client is not None:
+            return self._client
+        try:
+            from distributed import Client, LocalCluster
+        except ImportError as exc:
+            raise ConfigError("--executor dask needs dask.distributed: pip install 'cgtp[dask]' "
+                              "(or pip install distributed)") from exc
+        if self.scheduler is None:
+            self._cluster = LocalCluster(n_workers=self.n_workers, threads_per_worker=1, processes=True,
+                                         host="127.0.0.1", scheduler_port=0, dashboard_address=None,
+                                         silence_logs=logging.WARNING)
+            self._client = Client(self._cluster)
+        elif os.path.isfile(self.scheduler):
+            self._client = Client(scheduler_file=self.scheduler)
+        else:
+            try:
+                self._client = Client(self.scheduler, timeout="30s")
+            except (OSError, TimeoutError) as exc:
+                raise ConfigError(f"--scheduler {self.scheduler}: cannot reach the Dask scheduler ({exc})") from exc
+        threads = sum(self._client.nthreads().values())
+        self._num_workers = max(threads, 1) if self.scheduler is not None else self.n_workers
+        logger.info("dask: %s, %d worker thread(s)", self._client.scheduler.address, threads)
+        return self._client
+
+    def close(self) -> None:
+        """Disconnect (and stop the LocalCluster this executor started)."""
+        if self._client is not None:
+            self._client.close()
+            self._client = None
+        if self._cluster is not None:
+            self._cluster.close()
+            self._cluster = None
+
+    def map_unordered(self, fn: Callable[[T], R], items: Sequence[T]) -> Iterator[R]:
+        if not items:
+            return
+        from distributed import as_completed
+
+        client = self._connect()
+        run = uuid.uuid4().hex[:8]
+        queue = list(enumerate(items))
+        queue.reverse()
+
+        def submit() -> Any:
+            i, item = queue.pop()
+            key = f"cgtp-chunk-{getattr(item, 'chunk', i):05d}-{run}"
+            return client.submit(fn, item, key=key, pure=False, retries=0)
+
+        in_flight = max(1, self.window * max(self.num_workers, 1))
+        futures = as_completed([submit() for _ in range(min(in_flight, len(queue)))])
+        try:
+            for future in futures:
+                result = future.result()  # re-raises the task's exception here
+                future.release()
+                if queue:
+                    futures.add(submit())
+                yield result
+        finally:
+            self.close()
+
+
+def make_executor(num_workers: int, kind: str = "auto", scheduler: str | None = None) -> Executor:
+    """The executor of ``--executor``: ``auto`` is serial for 1 worker and joblib otherwise.
+
+    Raises:
+        ConfigError: an unknown name, or ``scheduler`` without ``dask``.
+    """
+    if kind not in EXECUTORS:
+        raise ConfigError(f"unknown executor {kind!r}; choose one of {', '.join(EXECUTORS)}")
+    if scheduler is not None and kind != "dask":
+        raise ConfigError("--scheduler is for --executor dask")
+    if kind == "dask":
+        return DaskExecutor(scheduler, n_workers=max(num_workers, 1))
+    if kind == "serial" or (kind == "auto" and num_workers <= 1):
+        return SerialExecutor()
+    return JoblibExecutor(num_workers)

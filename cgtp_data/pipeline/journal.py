@@ -1,9 +1,23 @@
 """Store layout names, chunk journals (resume), the manifest refresh and the store's locks.
 
 A chunk's journal ``progress/c<chunk>.json`` lists the source keys whose samples (or error rows)
-are inside committed files, and those files. It is rewritten atomically right after each shard is
-renamed into place; the manifest is rebuilt from all journals under ``progress/.lock`` after every
-commit. One run owns a store at a time through :class:`StoreWriterLock`.
+are inside committed files, and those files. Only the worker running the chunk writes it, right
+after each shard is committed (renamed locally, uploaded whole on object stores). The manifest is
+written only by the driver, rebuilt from the journals (:class:`ManifestKeeper`), so a shard is part
+of the store only once a journal and then the manifest that list it were written after it.
+
+Commit on object stores (``s3://``, ``gs://``): objects cannot be renamed, but a PUT is atomic.
+Shards and error files are immutable objects under deterministic names; a journal or manifest
+object is one PUT that replaces the previous one whole. Nothing decides what exists by listing
+the bucket: resume reads the journals of the planned chunks by name, readers read the manifest.
+An object a killed worker uploaded but never journalled is not part of the store, and the rerun of
+its chunk writes the same bytes under the same name (chunks are deterministic), so it is simply
+replaced; the writer never needs to list or delete it.
+
+Locks: one run owns a store through :class:`StoreWriterLock` (an ``flock`` locally, a lock object
+with its holder and a heartbeat on object stores), and one worker owns a chunk at a time through
+:func:`chunk_lock` (an ``flock`` on ``progress/c<chunk>.lock`` locally, which the kernel drops when
+the worker dies). See ``docs/scale.md`` for what object stores can and cannot guarantee here.
 """
 
 from __future__ import annotations
@@ -13,8 +27,10 @@ import fcntl
 import json
 import logging
 import os
-import shutil
 import socket
+import threading
+import time
+import uuid
 from collections.abc import Iterator
 from dataclasses import asdict, dataclass, field
 from datetime import UTC, datetime
@@ -24,6 +40,7 @@ from typing import Final
 import cgtp_data
 from cgtp_data.config import PreprocessConfig
 from cgtp_data.errors import ConfigMismatchError, StoreError, StoreLockedError
+from cgtp_data.store.fs import TMP_SUFFIX, StoreRoot, open_root
 from cgtp_data.store.manifest import (
     ERRORS_DIR,
     MANIFEST_NAME,
@@ -35,14 +52,18 @@ from cgtp_data.store.manifest import (
     read_manifest,
     write_manifest,
 )
-from cgtp_data.store.writer import TMP_SUFFIX
 
 logger = logging.getLogger(__name__)
 
-LOCK_NAME: Final = ".lock"
-"""``progress/.lock``: serialises manifest rewrites across the worker processes of one run."""
 WRITER_LOCK_NAME: Final = ".cgtp-writer.lock"
 """``<store>/.cgtp-writer.lock``: held by the one run that writes the store (see :class:`StoreWriterLock`)."""
+LOCK_HEARTBEAT_S: Final = 30.0
+"""Object stores: how often the lock holder rewrites the lock object's heartbeat."""
+LOCK_STALE_AFTER_S: Final = 120.0
+"""Object stores: a lock whose heartbeat is older than this (or whose holder is a dead process on this host)
+may be taken over."""
+
+StoreLike = Path | str | StoreRoot
 
 
 # ============================================================================ layout
@@ -64,14 +85,13 @@ def live_name(chunk: int) -> str:
     return f"{PROGRESS_DIR}/c{chunk:05d}.live"
 
 
-def _atomic_write_text(path: Path, text: str, fsync: bool = True) -> None:
-    tmp = path.with_name(f"{path.name}.{os.getpid()}{TMP_SUFFIX}")
-    with open(tmp, "w") as fh:
-        fh.write(text)
-        if fsync:
-            fh.flush()
-            os.fsync(fh.fileno())
-    os.replace(tmp, path)
+def chunk_lock_name(chunk: int) -> str:
+    return f"{PROGRESS_DIR}/c{chunk:05d}.lock"
+
+
+def _atomic_write_text(root: StoreRoot, rel: str, text: str, fsync: bool = True) -> None:
+    """Replace ``rel`` by ``text`` atomically (the one place journals and counters are written)."""
+    root.write_text(rel, text, fsync)
 
 
 def _utc_now() -> str:
@@ -79,11 +99,26 @@ def _utc_now() -> str:
 
 
 @contextlib.contextmanager
-def _store_lock(store: Path) -> Iterator[None]:
-    """Exclusive advisory lock on the store (serialises manifest rewrites across worker processes)."""
-    path = store / PROGRESS_DIR / LOCK_NAME
+def chunk_lock(root: StoreRoot, chunk: int) -> Iterator[None]:
+    """Exclusive right to write one chunk, for as long as the block runs.
+
+    Local stores: a blocking ``flock`` on ``progress/c<chunk>.lock``. A second attempt at the chunk
+    (a Dask retry, or a task left running by a killed driver while a new run starts) waits until the
+    first ends or dies, then resumes from the journal it left. Object stores have no such lock: there
+    chunks are safe to run twice because both runs write the same bytes under the same names (see the
+    module docstring).
+    """
+    if not root.is_local:
+        yield
+        return
+    path = root.local_path / chunk_lock_name(chunk)
+    path.parent.mkdir(parents=True, exist_ok=True)
     with open(path, "a") as fh:
-        fcntl.flock(fh.fileno(), fcntl.LOCK_EX)
+        try:
+            fcntl.flock(fh.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            logger.info("%s: chunk %d is being written by another process; waiting for it", root.url, chunk)
+            fcntl.flock(fh.fileno(), fcntl.LOCK_EX)
         try:
             yield
         finally:
@@ -135,61 +170,156 @@ class Journal:
             raise StoreError(f"{where}: corrupt resume journal ({exc}); rerun with --overwrite") from exc
 
 
-def read_journal(store: Path, chunk: int) -> Journal | None:
-    path = store / journal_name(chunk)
+def read_journal(store: StoreLike, chunk: int) -> Journal | None:
+    """The journal of one chunk, or None if the chunk never committed anything."""
+    root = open_root(store)
+    rel = journal_name(chunk)
     try:
-        return Journal.from_json(path.read_text(), str(path))
+        text = root.read_text(rel)
     except FileNotFoundError:
         return None
+    return Journal.from_json(text, root.location(rel))
 
 
-def read_journals(store: Path) -> list[Journal]:
-    """Every committed journal of the store, by chunk."""
-    out = []
-    for path in sorted((store / PROGRESS_DIR).glob("c*.json")):
-        out.append(Journal.from_json(path.read_text(), str(path)))
+def read_journals(store: StoreLike, num_chunks: int | None = None) -> list[Journal]:
+    """Every committed journal of the store, by chunk.
+
+    Args:
+        num_chunks: the run's chunk count: journals are then read by name (``c00000`` ..), which
+            object stores need (nothing is listed). None: list ``progress/`` (local tools and tests).
+    """
+    root = open_root(store)
+    if num_chunks is None:
+        names = [rel for rel in root.list_files(PROGRESS_DIR)
+                 if rel.rsplit("/", 1)[-1].startswith("c") and rel.endswith(".json")]
+        out = [Journal.from_json(root.read_text(rel), root.location(rel)) for rel in names]
+    else:
+        out = [j for j in (read_journal(root, c) for c in range(num_chunks)) if j is not None]
     return sorted(out, key=lambda j: j.chunk)
 
 
-def refresh_manifest(store: Path, complete: bool | None = None) -> Manifest:
-    """Rebuild the manifest's shard lists and counts from the journals, atomically, under the store lock."""
-    with _store_lock(store):
-        manifest = read_manifest(store)
-        journals = read_journals(store)
-        manifest.shards = sorted((s for j in journals for s in j.shards), key=lambda s: s.path)
-        manifest.error_shards = sorted((s for j in journals for s in j.error_shards), key=lambda s: s.path)
-        manifest.num_errors = sum(j.num_errors for j in journals)
-        manifest.updated_utc = _utc_now()
-        if complete is not None:
-            manifest.complete = complete
-        write_manifest(store, manifest)
-        return manifest
+def refresh_manifest(store: StoreLike, complete: bool | None = None, num_chunks: int | None = None) -> Manifest:
+    """Rebuild the manifest's shard lists and counts from the journals and write it (driver only)."""
+    root = open_root(store)
+    return _write_from_journals(root, read_manifest(root), read_journals(root, num_chunks), complete)
+
+
+def _write_from_journals(root: StoreRoot, manifest: Manifest, journals: list[Journal],
+                         complete: bool | None) -> Manifest:
+    manifest.shards = sorted((s for j in journals for s in j.shards), key=lambda s: s.path)
+    manifest.error_shards = sorted((s for j in journals for s in j.error_shards), key=lambda s: s.path)
+    manifest.num_errors = sum(j.num_errors for j in journals)
+    manifest.updated_utc = _utc_now()
+    if complete is not None:
+        manifest.complete = complete
+    write_manifest(root, manifest)
+    return manifest
+
+
+class ManifestKeeper:
+    """The driver's view of the journals, and the one writer of the manifest.
+
+    It rereads only the journals of chunks it has not yet seen complete, and rewrites the manifest
+    only when a journal changed, so it can be called every second (local) or every few seconds
+    (object stores) for the whole run. Thread-safe (the progress thread and the run loop both call it).
+    """
+
+    def __init__(self, store: StoreLike, num_chunks: int) -> None:
+        self.root = open_root(store)
+        self.num_chunks = num_chunks
+        self._journals: dict[int, Journal] = {}
+        self._lock = threading.Lock()
+        self._dirty = True
+
+    @property
+    def journals(self) -> list[Journal]:
+        with self._lock:
+            return [self._journals[c] for c in sorted(self._journals)]
+
+    def done_keys(self) -> int:
+        """Sources whose rows are committed, over all chunks (as of the last poll)."""
+        with self._lock:
+            return sum(len(j.done_keys) for j in self._journals.values())
+
+    def is_complete(self, chunk: int) -> bool:
+        with self._lock:
+            journal = self._journals.get(chunk)
+            return journal is not None and journal.complete
+
+    def poll(self, chunks: list[int] | None = None) -> bool:
+        """Reread journals (of ``chunks``, default every chunk not known complete); True if one changed."""
+        with self._lock:
+            todo = chunks if chunks is not None else [
+                c for c in range(self.num_chunks) if not (c in self._journals and self._journals[c].complete)]
+        changed = False
+        for chunk in todo:
+            journal = read_journal(self.root, chunk)
+            if journal is None:
+                continue
+            with self._lock:
+                old = self._journals.get(chunk)
+                if old is None or old.to_json() != journal.to_json():
+                    self._journals[chunk] = journal
+                    changed = True
+        if changed:
+            with self._lock:
+                self._dirty = True
+        return changed
+
+    def write(self, complete: bool | None = None, force: bool = False) -> Manifest | None:
+        """Rewrite the manifest from the journals seen so far, if anything changed (or ``force``)."""
+        with self._lock:
+            if not (self._dirty or force or complete is not None):
+                return None
+            journals = [self._journals[c] for c in sorted(self._journals)]
+            manifest = _write_from_journals(self.root, read_manifest(self.root), journals, complete)
+            self._dirty = False
+            return manifest
+
+    def refresh(self, complete: bool | None = None, chunks: list[int] | None = None) -> Manifest | None:
+        self.poll(chunks)
+        return self.write(complete)
 
 
 # ============================================================================ store setup
-def _is_store_dir(out: Path) -> bool:
-    return (out / MANIFEST_NAME).is_file()
+_OURS: Final = frozenset({MANIFEST_NAME, SHARDS_DIR, ERRORS_DIR, PROGRESS_DIR, WRITER_LOCK_NAME})
 
 
-def wipe_store(out: Path) -> None:
-    """Delete a store's manifest, shards, errors and journals (nothing else in the folder).
+def _is_store_dir(root: StoreRoot) -> bool:
+    return root.is_file(MANIFEST_NAME)
+
+
+def _foreign_names(root: StoreRoot) -> list[str]:
+    """Top-level names under the root that a store does not have."""
+    if root.is_local:
+        path = root.local_path
+        if not path.is_dir():
+            return []
+        names = {p.name for p in path.iterdir()}
+    else:
+        names = {rel.split("/", 1)[0] for rel in root.list_files()}
+    return sorted(n for n in names if n not in _OURS and not n.endswith(TMP_SUFFIX))
+
+
+def wipe_store(out: StoreLike) -> None:
+    """Delete a store's manifest, shards, errors and journals (nothing else in the folder or prefix).
 
     Raises:
         StoreError: the folder holds other files but no manifest (not a store: refuse to delete).
     """
-    if not out.exists():
+    root = open_root(out)
+    if not root.exists():
         return
-    ours = {MANIFEST_NAME, SHARDS_DIR, ERRORS_DIR, PROGRESS_DIR, WRITER_LOCK_NAME}
-    others = sorted(p.name for p in out.iterdir() if p.name not in ours and not p.name.endswith(TMP_SUFFIX))
-    if not _is_store_dir(out) and others:
-        raise StoreError(f"{out}: not a CGTP store (no {MANIFEST_NAME}) and not empty ({others[:3]}); refusing to "
-                         "overwrite it, choose another --out")
+    others = _foreign_names(root)
+    if not _is_store_dir(root) and others:
+        raise StoreError(f"{root.url}: not a CGTP store (no {MANIFEST_NAME}) and not empty ({others[:3]}); refusing "
+                         "to overwrite it, choose another --out")
+    root.delete(MANIFEST_NAME)  # first: from here on the folder is no longer a store to any reader
     for name in (SHARDS_DIR, ERRORS_DIR, PROGRESS_DIR):
-        shutil.rmtree(out / name, ignore_errors=True)
-    (out / MANIFEST_NAME).unlink(missing_ok=True)
+        root.delete_tree(name)
 
 
-def prepare_store(out: Path, config: PreprocessConfig, config_hash: str, num_sources: int,
+def prepare_store(out: StoreLike, config: PreprocessConfig, config_hash: str, num_sources: int,
                   overwrite: bool) -> Manifest:
     """Create the store, or check that an existing one may be resumed with this config.
 
@@ -198,9 +328,9 @@ def prepare_store(out: Path, config: PreprocessConfig, config_hash: str, num_sou
             and ``overwrite`` is False.
         StoreError: ``out`` is a non-empty folder that is not a store.
     """
-    out = Path(out)
-    if _is_store_dir(out):
-        existing = read_manifest(out)
+    root = open_root(out)
+    if _is_store_dir(root):
+        existing = read_manifest(root)
         mismatch = []
         if existing.config_hash != config_hash:
             mismatch.append(f"config hash {existing.config_hash} (this run {config_hash})")
@@ -212,106 +342,177 @@ def prepare_store(out: Path, config: PreprocessConfig, config_hash: str, num_sou
                             "changed?)")
         if mismatch and not overwrite:
             raise ConfigMismatchError(
-                f"{out / MANIFEST_NAME}: the store was written with " + "; ".join(mismatch)
+                f"{root.location(MANIFEST_NAME)}: the store was written with " + "; ".join(mismatch)
                 + ". Refusing to mix; rerun with --overwrite to replace it, or choose another --out"
             )
         if not mismatch:
             return existing
-        logger.info("overwriting %s (%s)", out, "; ".join(mismatch))
-    if out.exists() and any(p.name != WRITER_LOCK_NAME for p in out.iterdir()):
-        wipe_store(out)  # raises unless the folder is a store or only holds a store's leftovers
+        logger.info("overwriting %s (%s)", root.url, "; ".join(mismatch))
+    if root.exists():
+        wipe_store(root)  # raises unless the folder is a store or only holds a store's leftovers
     for name in (SHARDS_DIR, ERRORS_DIR, PROGRESS_DIR):
-        (out / name).mkdir(parents=True, exist_ok=True)
+        root.makedirs(name)
     manifest = new_manifest(config.dataset, config.split, config_hash, cgtp_data.__version__, config.to_dict(),
                             config.features.store_dims())
     manifest.created_utc = manifest.updated_utc = _utc_now()
     manifest.source_count = num_sources
-    write_manifest(out, manifest)
+    write_manifest(root, manifest)
     return manifest
 
 
 # ============================================================================ the writer lock
 @dataclass(frozen=True)
 class LockHolder:
-    """Who holds (or last held) a store's writer lock, as written into the lock file."""
+    """Who holds (or last held) a store's writer lock, as written into the lock file or object.
+
+    Attributes:
+        pid, host: the holding process. started_utc: when it took the lock.
+        heartbeat_utc: object stores only, the holder's last sign of life ("" locally).
+        run_id: a random id of the holding run (object stores: tells a takeover from our own lock).
+    """
 
     pid: int
     host: str
     started_utc: str
+    heartbeat_utc: str = ""
+    run_id: str = ""
 
     def describe(self) -> str:
-        return f"pid {self.pid} on host {self.host}, started {self.started_utc}"
+        text = f"pid {self.pid} on host {self.host}, started {self.started_utc}"
+        if self.heartbeat_utc:
+            text += f", last heartbeat {self.heartbeat_utc}"
+        return text
+
+    def to_bytes(self) -> bytes:
+        return json.dumps(asdict(self)).encode()
+
+    @classmethod
+    def parse(cls, text: str | bytes) -> LockHolder | None:
+        try:
+            data = json.loads(text or "{}")
+            return cls(int(data["pid"]), str(data["host"]), str(data["started_utc"]),
+                       str(data.get("heartbeat_utc", "")), str(data.get("run_id", "")))
+        except (ValueError, KeyError, TypeError):
+            return None
 
 
 def _read_holder(path: Path) -> LockHolder | None:
     try:
-        data = json.loads(path.read_text() or "{}")
-        return LockHolder(int(data["pid"]), str(data["host"]), str(data["started_utc"]))
-    except (OSError, ValueError, KeyError, TypeError):
+        return LockHolder.parse(path.read_text())
+    except OSError:
         return None
 
 
-def refuse_foreign_dir(out: Path) -> None:
-    """Raise ``StoreError`` when ``out`` is a file, or a non-empty folder that is not a store.
+def refuse_foreign_dir(out: StoreLike) -> None:
+    """Raise ``StoreError`` when ``out`` is a file, or a non-empty folder (or prefix) that is not a store.
 
     Called before anything is written into ``out`` (the writer lock included), so a wrong ``--out``
     never gets a stray file.
     """
-    if out.exists() and not out.is_dir():
-        raise StoreError(f"{out}: --out names an existing file, not a folder; choose a folder for the store")
-    if not out.is_dir() or (out / MANIFEST_NAME).is_file():
+    root = open_root(out)
+    if root.is_local:
+        path = root.local_path
+        if path.exists() and not path.is_dir():
+            raise StoreError(f"{path}: --out names an existing file, not a folder; choose a folder for the store")
+        if not path.is_dir():
+            return
+    if _is_store_dir(root):
         return
-    ours = {MANIFEST_NAME, SHARDS_DIR, ERRORS_DIR, PROGRESS_DIR, WRITER_LOCK_NAME}
-    others = sorted(p.name for p in out.iterdir() if p.name not in ours and not p.name.endswith(TMP_SUFFIX))
+    others = _foreign_names(root)
     if others:
-        raise StoreError(f"{out}: not a CGTP store (no {MANIFEST_NAME}) and not empty ({others[:3]}); refusing to "
-                         "write into it, choose another --out")
+        raise StoreError(f"{root.url}: not a CGTP store (no {MANIFEST_NAME}) and not empty ({others[:3]}); refusing "
+                         "to write into it, choose another --out")
+
+
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def _age_s(utc: str) -> float:
+    try:
+        return (datetime.now(UTC) - datetime.fromisoformat(utc)).total_seconds()
+    except ValueError:
+        return float("inf")
 
 
 class StoreWriterLock:
-    """The exclusive right to write one store, held for a whole preprocessing run.
+    """The exclusive right to write one store, held for a whole preprocessing run by its driver.
 
-    ``<store>/.cgtp-writer.lock`` carries an ``flock`` held by the writing process, and the holder's
-    pid, host and start time as JSON. The kernel drops an ``flock`` when its process dies, however it
-    dies, so a lock file left by a killed run holds no lock: the next run takes it over (and logs
-    whose it was). Locks on a network filesystem are only as good as its ``flock`` support; object
-    stores are handled by the manifest-last commit instead.
+    Local stores: ``<store>/.cgtp-writer.lock`` carries an ``flock`` held by the writing process, and
+    the holder's pid, host and start time as JSON. The kernel drops an ``flock`` when its process dies,
+    however it dies, so a lock file left by a killed run holds no lock: the next run takes it over (and
+    logs whose it was). On a network filesystem the lock is as good as its ``flock`` support (NFSv4
+    and Lustre with ``-o flock`` have it).
+
+    Object stores (no ``flock``): the lock is the object ``<store>/.cgtp-writer.lock``, created with a
+    conditional PUT (``If-None-Match: *``, atomic on S3 and servers that implement it; fsspec
+    backends without it fall back to check-then-write), holding the holder's pid, host, start and a
+    heartbeat the holder rewrites every :data:`LOCK_HEARTBEAT_S` seconds. A lock object is stale, and
+    taken over, when its heartbeat is older than :data:`LOCK_STALE_AFTER_S` or its holder is a dead
+    process on this host. Takeover of a stale lock is an overwrite, not a conditional write: two runs
+    taking over the same dead run's lock within the same instant could both proceed. Starting one
+    writer per store remains the user's responsibility there (``docs/scale.md``).
 
     Raises (on enter):
-        StoreLockedError: another live process holds the lock; the message names it.
+        StoreLockedError: another live run holds the lock; the message names it.
         StoreError: ``store`` is a file, or a non-empty folder that is not a store.
     """
 
-    def __init__(self, store: Path) -> None:
-        self.store = Path(store)
-        self.path = self.store / WRITER_LOCK_NAME
+    def __init__(self, store: StoreLike) -> None:
+        self.root = open_root(store)
+        self.store: Path | str = self.root.local_path if self.root.is_local else self.root.url
+        self.path = self.root.location(WRITER_LOCK_NAME)
         self._fd: int | None = None
+        self._holder: LockHolder | None = None
+        self._stop = threading.Event()
+        self._beat: threading.Thread | None = None
 
     def __enter__(self) -> StoreWriterLock:
-        refuse_foreign_dir(self.store)
-        self.store.mkdir(parents=True, exist_ok=True)
-        fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
+        refuse_foreign_dir(self.root)
+        if self.root.is_local:
+            self._enter_local()
+        else:
+            self._enter_object()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        if self.root.is_local:
+            self._exit_local()
+        else:
+            self._exit_object()
+
+    # ----------------------------------------------------------------------------- local: flock
+    def _enter_local(self) -> None:
+        store = self.root.local_path
+        path = store / WRITER_LOCK_NAME
+        store.mkdir(parents=True, exist_ok=True)
+        fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
             os.close(fd)
-            holder = _read_holder(self.path)
+            holder = _read_holder(path)
             who = holder.describe() if holder else "another process (no holder recorded yet)"
             raise StoreLockedError(
-                f"{self.store}: the store is being written by {who}; wait for that run to end, or write to "
-                f"another --out (lock file {self.path})"
+                f"{store}: the store is being written by {who}; wait for that run to end, or write to "
+                f"another --out (lock file {path})"
             ) from None
-        stale = _read_holder(self.path)
+        stale = _read_holder(path)
         if stale is not None and stale.pid != os.getpid():
-            logger.warning("%s: taking over the writer lock left by %s (that run is gone; resuming)", self.store,
+            logger.warning("%s: taking over the writer lock left by %s (that run is gone; resuming)", store,
                            stale.describe())
         me = LockHolder(os.getpid(), socket.gethostname(), _utc_now())
         os.ftruncate(fd, 0)
-        os.pwrite(fd, json.dumps(asdict(me)).encode(), 0)
+        os.pwrite(fd, json.dumps({k: v for k, v in asdict(me).items() if v != ""}).encode(), 0)
         self._fd = fd
-        return self
 
-    def __exit__(self, *exc: object) -> None:
+    def _exit_local(self) -> None:
         if self._fd is None:
             return
         # Empty the file before letting go, so a later run does not report a stale holder.
@@ -320,3 +521,67 @@ class StoreWriterLock:
         fcntl.flock(self._fd, fcntl.LOCK_UN)
         os.close(self._fd)
         self._fd = None
+
+    # ----------------------------------------------------------------------------- object stores
+    def _read_object_holder(self) -> LockHolder | None:
+        try:
+            return LockHolder.parse(self.root.read_bytes(WRITER_LOCK_NAME))
+        except FileNotFoundError:
+            return None
+
+    def _is_stale(self, holder: LockHolder) -> bool:
+        if holder.host == socket.gethostname() and not _pid_alive(holder.pid):
+            return True
+        return _age_s(holder.heartbeat_utc or holder.started_utc) > LOCK_STALE_AFTER_S
+
+    def _enter_object(self) -> None:
+        now = _utc_now()
+        me = LockHolder(os.getpid(), socket.gethostname(), now, now, uuid.uuid4().hex)
+        if not self.root.create_exclusive(WRITER_LOCK_NAME, me.to_bytes()):
+            current = self._read_object_holder()
+            if current is not None and not self._is_stale(current):
+                raise StoreLockedError(
+                    f"{self.root.url}: the store is being written by {current.describe()}; wait for that run to "
+                    f"end, or write to another --out. If that run is gone for sure, delete the lock object {self.path}"
+                    f" (it is taken over by itself {LOCK_STALE_AFTER_S:.0f} s after its last heartbeat)")
+            if current is not None:
+                logger.warning("%s: taking over the writer lock left by %s (that run is gone; resuming)",
+                               self.root.url, current.describe())
+            self.root.write_bytes(WRITER_LOCK_NAME, me.to_bytes())
+            time.sleep(0.2)  # a concurrent taker's overwrite lands within this window: then one of us backs off
+            if (self._read_object_holder() or me).run_id != me.run_id:
+                raise StoreLockedError(f"{self.root.url}: another run took over the writer lock at the same time;"
+                                       " only one may write the store")
+        self._holder = me
+        self._stop.clear()
+        self._beat = threading.Thread(target=self._heartbeat, name="cgtp-lock-heartbeat", daemon=True)
+        self._beat.start()
+
+    def _heartbeat(self) -> None:
+        while not self._stop.wait(LOCK_HEARTBEAT_S):
+            if self._holder is None:
+                return
+            current = self._read_object_holder()
+            if current is not None and current.run_id != self._holder.run_id:
+                logger.error("%s: the writer lock was taken over by %s while this run holds it; two writers?",
+                             self.root.url, current.describe())
+                return
+            self._holder = LockHolder(self._holder.pid, self._holder.host, self._holder.started_utc, _utc_now(),
+                                      self._holder.run_id)
+            try:
+                self.root.write_bytes(WRITER_LOCK_NAME, self._holder.to_bytes())
+            except StoreError as exc:
+                logger.warning("%s: lock heartbeat failed (%s); retrying in %.0f s", self.root.url, exc,
+                               LOCK_HEARTBEAT_S)
+
+    def _exit_object(self) -> None:
+        self._stop.set()
+        if self._beat is not None:
+            self._beat.join()
+            self._beat = None
+        if self._holder is None:
+            return
+        current = self._read_object_holder()
+        if current is not None and current.run_id == self._holder.run_id:
+            self.root.delete(WRITER_LOCK_NAME)
+        self._holder = None

@@ -9,7 +9,7 @@ import logging
 import threading
 import time
 from collections import Counter
-from collections.abc import Iterable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -28,15 +28,10 @@ from cgtp_data.pipeline.chunks import (
     run_chunk,
 )
 from cgtp_data.pipeline.executors import Executor, make_executor
-from cgtp_data.pipeline.journal import (
-    StoreWriterLock,
-    live_name,
-    prepare_store,
-    read_journal,
-    read_journals,
-    refresh_manifest,
-)
+from cgtp_data.pipeline.inputs import stage_input
+from cgtp_data.pipeline.journal import ManifestKeeper, StoreWriterLock, live_name, prepare_store
 from cgtp_data.scene import DatasetName
+from cgtp_data.store.fs import StoreRoot, is_url, open_root
 from cgtp_data.store.manifest import MANIFEST_NAME, PROGRESS_DIR
 
 logger = logging.getLogger(__name__)
@@ -48,25 +43,31 @@ class PreprocessRequest:
 
     Attributes:
         config: the preprocessing config (dataset, split, features, store).
-        raw_dir: dataset root. map_dir: map folder (None: the adapter's default).
-        out: the store directory.
-        num_workers: ``-j``. limit: process only the first N sorted sources.
+        raw_dir: dataset root, a path or a URL (staged locally, see ``pipeline/inputs.py``).
+        map_dir: map folder, path or URL (None: the adapter's default).
+        out: the store: a directory or a URL (``s3://bucket/st``, see ``store/fs.py``).
+        num_workers: ``-j`` (joblib processes, or LocalCluster workers for Dask). limit: process only
+            the first N sorted sources.
         overwrite: replace a store written with another config (or source list).
         progress: show a tqdm progress bar on stderr.
         adapter_cls: override the registry's adapter (tests, custom datasets).
         featurize: override the feature function (tests).
+        executor: ``auto`` (serial for 1 worker, else joblib), ``serial``, ``joblib`` or ``dask``.
+        scheduler: Dask scheduler address (``tcp://host:8786``) or scheduler file; None: a LocalCluster.
     """
 
     config: PreprocessConfig
-    raw_dir: Path
-    out: Path
-    map_dir: Path | None = None
+    raw_dir: Path | str
+    out: Path | str
+    map_dir: Path | str | None = None
     num_workers: int = 1
     limit: int | None = None
     overwrite: bool = False
     progress: bool = False
     adapter_cls: type[DatasetAdapter] | None = None
     featurize: Featurize | None = None
+    executor: str = "auto"
+    scheduler: str | None = None
 
 
 @dataclass(frozen=True)
@@ -84,9 +85,9 @@ class PreprocessSummary:
         peak_rss_bytes: largest peak RSS seen among workers. complete: every source is done.
     """
 
-    store: Path
-    manifest_path: Path
-    errors_dir: Path
+    store: Path | str
+    manifest_path: Path | str
+    errors_dir: Path | str
     dataset: str
     split: str
     config_hash: str
@@ -139,7 +140,8 @@ class PreprocessSummary:
         return "\n".join(lines)
 
 
-def resolve_input_dirs(dataset: DatasetName, raw_dir: Path | None, map_dir: Path | None) -> tuple[Path, Path | None]:
+def resolve_input_dirs(dataset: DatasetName, raw_dir: Path | str | None,
+                       map_dir: Path | str | None) -> tuple[Path | str, Path | str | None]:
     """The data and map folders of a run; with no ``raw_dir``, the built-in synthetic sample.
 
     The built-in sample (``cgtp_data.sample_data.builtin_sample_dir()``) is in the Argoverse 1 layout:
@@ -147,11 +149,17 @@ def resolve_input_dirs(dataset: DatasetName, raw_dir: Path | None, map_dir: Path
     adapter (``raw_dir = <sample>/data``), ``synthetic`` with the synthetic adapter (``raw_dir =
     <sample>``, where its sidecar table lives). An explicit ``map_dir`` always wins.
 
+    URLs stay strings (they are staged later, on each machine that reads them).
+
     Raises:
         ConfigError: no ``raw_dir`` for a dataset without a built-in sample.
     """
+
+    def keep(p: Path | str) -> Path | str:
+        return p if isinstance(p, str) and is_url(p) else Path(p)
+
     if raw_dir is not None:
-        return Path(raw_dir), Path(map_dir) if map_dir is not None else None
+        return keep(raw_dir), keep(map_dir) if map_dir is not None else None
     if dataset not in (DatasetName.ARGOVERSE, DatasetName.SYNTHETIC):
         raise ConfigError(
             f"--raw-dir is required for --dataset {dataset.value}: the built-in sample is synthetic scenes in the "
@@ -161,7 +169,7 @@ def resolve_input_dirs(dataset: DatasetName, raw_dir: Path | None, map_dir: Path
 
     sample = builtin_sample_dir()
     data = sample / "data" if dataset is DatasetName.ARGOVERSE else sample
-    return data, Path(map_dir) if map_dir is not None else sample / "map"
+    return data, keep(map_dir) if map_dir is not None else sample / "map"
 
 
 def list_sources(adapter: DatasetAdapter, limit: int | None) -> list[SceneSource]:
@@ -173,15 +181,28 @@ def list_sources(adapter: DatasetAdapter, limit: int | None) -> list[SceneSource
     return sources if limit is None else sources[: max(limit, 0)]
 
 
-class _ProgressMonitor:
-    """Polls the chunks' live counters and drives a tqdm bar (scenes, scenes/s)."""
+MANIFEST_INTERVAL_S = {True: 1.0, False: 5.0}
+"""How often the driver folds new journals into the manifest: local stores, object stores (seconds)."""
 
-    def __init__(self, store: Path, chunks: Sequence[int], total: int, enabled: bool, initial: int) -> None:
-        self.store, self.chunks, self.enabled = store, list(chunks), enabled
+
+class _ProgressMonitor:
+    """The driver's background thread: folds new journals into the manifest and drives a tqdm bar.
+
+    Local stores: the bar follows the chunks' live counters (every ``LIVE_INTERVAL_S``). Object
+    stores: it follows the journals (committed sources), polled every few seconds, so the driver
+    never polls many small objects.
+    """
+
+    def __init__(self, keeper: ManifestKeeper, chunks: Sequence[int], total: int, enabled: bool,
+                 initial: int) -> None:
+        self.keeper, self.chunks, self.enabled = keeper, list(chunks), enabled
+        self.root: StoreRoot = keeper.root
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._bar: Any = None
         self._initial = initial
+        self._interval = LIVE_INTERVAL_S if self.root.is_local else MANIFEST_INTERVAL_S[False]
+        self._manifest_every = MANIFEST_INTERVAL_S[self.root.is_local]
         if enabled:
             from tqdm import tqdm
 
@@ -189,16 +210,25 @@ class _ProgressMonitor:
                              smoothing=0.1)
 
     def _count(self) -> int:
+        if not self.root.is_local:
+            return self.keeper.done_keys()
         total = 0
         for chunk in self.chunks:
             try:
-                total += int((self.store / live_name(chunk)).read_text() or 0)
+                total += int(self.root.read_text(live_name(chunk)) or 0)
             except (FileNotFoundError, ValueError):
                 continue
         return total
 
     def _loop(self) -> None:
-        while not self._stop.wait(LIVE_INTERVAL_S):
+        last_manifest = time.monotonic()
+        while not self._stop.wait(self._interval):
+            if time.monotonic() - last_manifest >= self._manifest_every:
+                try:
+                    self.keeper.refresh()
+                except Exception as exc:  # noqa: BLE001 - a failed refresh is retried; the run goes on
+                    logger.warning("manifest refresh failed (retrying): %s", exc)
+                last_manifest = time.monotonic()
             self.update()
 
     def update(self) -> None:
@@ -207,9 +237,8 @@ class _ProgressMonitor:
             self._bar.update(count - self._bar.n)
 
     def __enter__(self) -> _ProgressMonitor:
-        if self.enabled:
-            self._thread = threading.Thread(target=self._loop, name="cgtp-progress", daemon=True)
-            self._thread.start()
+        self._thread = threading.Thread(target=self._loop, name="cgtp-progress", daemon=True)
+        self._thread.start()
         return self
 
     def __exit__(self, *exc: object) -> None:
@@ -226,25 +255,31 @@ def run_preprocess(request: PreprocessRequest, executor: Executor | None = None)
 
     Args:
         request: what to process and where.
-        executor: how to run the chunk tasks (default: serial for ``num_workers == 1``, else joblib).
+        executor: how to run the chunk tasks (default: from ``request.executor``, ``num_workers`` and
+            ``scheduler``; see :func:`~cgtp_data.pipeline.executors.make_executor`).
 
     Returns:
         The run's summary; scene-level failures are in it and in the error table, never raised.
 
     Raises:
         ConfigError: invalid config. ConfigMismatchError: the store holds another config (see ``overwrite``).
-        StoreError: the output folder is not a store, or is inconsistent.
+        StoreError: the output folder is not a store, or is inconsistent; a URL with no installed filesystem.
+        StoreLockedError: another run writes the store.
         RawDataError / MissingMapError: the adapter could not even list the sources (bad ``raw_dir``).
     """
     start = time.perf_counter()
     cfg = request.config
     cfg.validate()
     config_hash = cfg.content_hash(cgtp_data.__version__)
-    out = Path(request.out)
+    root = open_root(request.out)
+    raw_url = request.raw_dir if isinstance(request.raw_dir, str) and is_url(request.raw_dir) else None
+    map_url = request.map_dir if isinstance(request.map_dir, str) and is_url(request.map_dir) else None
+    raw_dir = stage_input(request.raw_dir)
+    assert raw_dir is not None
     cls = request.adapter_cls or adapter_class(cfg.dataset)
     options = AdapterOptions(
-        raw_dir=Path(request.raw_dir),
-        map_dir=Path(request.map_dir) if request.map_dir is not None else None,
+        raw_dir=raw_dir,
+        map_dir=stage_input(request.map_dir),
         use_map=cfg.features.use_map,
         split=cfg.split,
         t_obs=cfg.features.t_obs,
@@ -252,46 +287,58 @@ def run_preprocess(request: PreprocessRequest, executor: Executor | None = None)
         min_history_points=cfg.features.min_history_points,
     )
     sources = list_sources(cls(options), request.limit)
-    with StoreWriterLock(out):
-        return _run_locked(request, out, cls, options, sources, config_hash, executor, start)
+    with StoreWriterLock(root):
+        return _run_locked(request, root, cls, options, sources, config_hash, executor, start, raw_url, map_url)
 
 
-def _run_locked(request: PreprocessRequest, out: Path, cls: type[DatasetAdapter], options: AdapterOptions,
+def _run_locked(request: PreprocessRequest, root: StoreRoot, cls: type[DatasetAdapter], options: AdapterOptions,
                 sources: list[SceneSource], config_hash: str, executor: Executor | None,
-                start: float) -> PreprocessSummary:
+                start: float, raw_url: str | None, map_url: str | None) -> PreprocessSummary:
     """The body of :func:`run_preprocess`, run while this process holds the store's writer lock."""
     cfg = request.config
-    prepare_store(out, cfg, config_hash, len(sources), request.overwrite)
+    prepare_store(root, cfg, config_hash, len(sources), request.overwrite)
     chunks = plan_chunks(sources, cfg.store.rows_per_shard)
     tasks = [
-        ChunkTask(out.resolve(), i, chunk, cfg, config_hash, cls, options, request.featurize)
+        ChunkTask(root.url, i, chunk, cfg, config_hash, cls, options, request.featurize, raw_url, map_url)
         for i, chunk in enumerate(chunks)
     ]
-    executor = executor or make_executor(request.num_workers)
-    already = sum(len(j.done_keys) for j in read_journals(out))
+    keeper = ManifestKeeper(root, len(tasks))
+    keeper.poll()
+    already = keeper.done_keys()
+    pending = [t for t in tasks if not keeper.is_complete(t.chunk)]
+    done_before = {t.chunk for t in tasks} - {t.chunk for t in pending}
     results: list[ChunkResult] = []
+    executor = executor or make_executor(request.num_workers, request.executor, request.scheduler)
     logger.info("%d sources in %d chunks, %d already done, %d worker(s)", len(sources), len(tasks), already,
                 executor.num_workers)
-    with _ProgressMonitor(out, range(len(tasks)), len(sources), request.progress, already):
-        pending = [t for t in tasks if not _chunk_complete(out, t.chunk)]
-        results.extend(executor.map_unordered(run_chunk, pending))
-    journals = read_journals(out)
-    complete = len(journals) == len(tasks) and all(j.complete for j in journals)
-    manifest = refresh_manifest(out, complete=complete)
-    for path in sorted((out / PROGRESS_DIR).glob("*.live")):
-        path.unlink(missing_ok=True)
+    try:
+        with _ProgressMonitor(keeper, range(len(tasks)), len(sources), request.progress, already):
+            for result in executor.map_unordered(run_chunk, pending):
+                results.append(result)
+                keeper.refresh(chunks=[result.chunk])
+    finally:
+        # Also after a failure: the manifest then lists every shard committed before it.
+        keeper.poll()
+        journals = keeper.journals
+        complete = len(journals) == len(tasks) and all(j.complete for j in journals)
+        manifest = keeper.write(complete=complete)
+        assert manifest is not None
+        if root.is_local:
+            for path in sorted((root.local_path / PROGRESS_DIR).glob("*.live")):
+                path.unlink(missing_ok=True)
     failures: Counter[str] = Counter()
     for j in journals:
         failures.update(j.failures)
+    store: Path | str = root.local_path if root.is_local else root.url
     return PreprocessSummary(
-        store=out,
-        manifest_path=out / MANIFEST_NAME,
-        errors_dir=out / manifest.errors_dir,
+        store=store,
+        manifest_path=_join(store, MANIFEST_NAME),
+        errors_dir=_join(store, manifest.errors_dir),
         dataset=cfg.dataset,
         split=cfg.split,
         config_hash=config_hash,
         num_sources=len(sources),
-        skipped=sum(r.skipped for r in results) + sum(len(t.sources) for t in tasks if _done_before(t, results)),
+        skipped=sum(r.skipped for r in results) + sum(len(t.sources) for t in tasks if t.chunk in done_before),
         processed=sum(r.processed for r in results),
         samples_run=sum(r.samples for r in results),
         errors_run=sum(r.errors for r in results),
@@ -306,11 +353,5 @@ def _run_locked(request: PreprocessRequest, out: Path, cls: type[DatasetAdapter]
     )
 
 
-def _chunk_complete(store: Path, chunk: int) -> bool:
-    journal = read_journal(store, chunk)
-    return journal is not None and journal.complete
-
-
-def _done_before(task: ChunkTask, results: Iterable[ChunkResult]) -> bool:
-    """A chunk that was complete before this run (so no task ran for it)."""
-    return all(r.chunk != task.chunk for r in results)
+def _join(store: Path | str, rel: str) -> Path | str:
+    return store / rel if isinstance(store, Path) else f"{store.rstrip('/')}/{rel}"

@@ -20,6 +20,7 @@ from cgtp_data.pipeline import (
     run_preprocess,
 )
 from cgtp_data.scene import Scene
+from cgtp_data.store.fs import StoreRoot
 from cgtp_data.store.manifest import read_manifest
 from cgtp_data.store.reader import FeatureStore
 from cgtp_data.store.schema import Sample
@@ -144,12 +145,12 @@ def test_crash_between_shard_rename_and_journal(tmp_path: Path, monkeypatch: pyt
     real_write = pipeline.journal._atomic_write_text
     state = {"journals": 0}
 
-    def dying_write(path: Path, text: str, fsync: bool = True) -> None:
-        if path.suffix == ".json" and path.parent.name == "progress":
+    def dying_write(root: StoreRoot, rel: str, text: str, fsync: bool = True) -> None:
+        if rel.startswith("progress/") and rel.endswith(".json"):
             state["journals"] += 1
             if state["journals"] == 2:
                 raise Crash("killed after the second shard's rename")
-        real_write(path, text, fsync)
+        real_write(root, rel, text, fsync)
 
     monkeypatch.setattr(pipeline.journal, "_atomic_write_text", dying_write)
     with pytest.raises(Crash):
