@@ -27,12 +27,12 @@ from typing import Final
 
 import numpy as np
 import pyarrow as pa
-import pyarrow.parquet as pq
 import torch
 from torch.utils.data import IterableDataset, get_worker_info
 
 from cgtp_data.errors import SchemaMismatchError, StoreError
-from cgtp_data.store.manifest import Manifest, read_manifest
+from cgtp_data.store.fs import open_parquet, open_root
+from cgtp_data.store.manifest import MANIFEST_NAME, Manifest, read_manifest
 from cgtp_data.store.schema import (
     AGENT_COLUMNS,
     META_DIMS,
@@ -160,9 +160,12 @@ class PairBatch:
 # --------------------------------------------------------------------------- store opening
 @dataclass(frozen=True)
 class StoreInfo:
-    """A checked store: its manifest and the (shard path, row group, rows) units it holds."""
+    """A checked store: its manifest and the (shard location, row group, rows) units it holds.
 
-    root: Path
+    ``root`` is the store's folder or URL; a unit's location is a local path or a URL.
+    """
+
+    root: Path | str
     manifest: Manifest
     units: tuple[tuple[str, int, int], ...]
 
@@ -176,30 +179,33 @@ class StoreInfo:
 
 
 def open_store(store: Path | str) -> StoreInfo:
-    """Read and check a store's manifest and every shard's footer.
+    """Read and check a store's manifest and every shard's footer (a local folder or a URL).
 
     Raises:
         StoreError: no manifest, a listed shard missing, or a shard whose dims differ from the manifest.
         SchemaMismatchError: a manifest or shard with a schema version this code does not know.
     """
-    root = Path(store)
-    manifest = read_manifest(root)
-    check_schema_version({META_SCHEMA_VERSION: str(manifest.schema_version).encode()}, str(root / "manifest.json"))
+    fs_root = open_root(store)
+    manifest = read_manifest(fs_root)
+    where = fs_root.location(MANIFEST_NAME)
+    check_schema_version({META_SCHEMA_VERSION: str(manifest.schema_version).encode()}, where)
     units: list[tuple[str, int, int]] = []
     for entry in sorted(manifest.shards, key=lambda s: s.path):
-        path = root / entry.path
-        if not path.is_file():
-            raise StoreError(f"{path}: listed in {root / 'manifest.json'} but missing; re-run cgtp-preprocess")
-        meta = pq.read_metadata(path)
+        path = fs_root.location(entry.path)
+        try:
+            meta = fs_root.parquet_file(entry.path).metadata
+        except FileNotFoundError as exc:
+            raise StoreError(f"{path}: listed in {where} but missing; re-run cgtp-preprocess") from exc
         schema_meta = meta.schema.to_arrow_schema().metadata
         check_schema_version(schema_meta, str(path))
         raw_dims = (schema_meta or {}).get(META_DIMS)
         if raw_dims is not None and StoreDims.from_json(raw_dims) != manifest.dims:
             raise StoreError(f"{path}: shard dims {raw_dims.decode()} differ from the manifest's {manifest.dims}")
         for rg in range(meta.num_row_groups):
-            units.append((str(path), rg, meta.row_group(rg).num_rows))
+            units.append((path, rg, meta.row_group(rg).num_rows))
     if not units:
-        raise StoreError(f"{root}: the store holds no samples")
+        raise StoreError(f"{fs_root.url}: the store holds no samples")
+    root: Path | str = fs_root.local_path if fs_root.is_local else fs_root.url
     return StoreInfo(root=root, manifest=manifest, units=tuple(units))
 
 
@@ -215,8 +221,9 @@ def read_unit(path: str, row_group: int, lane_ids: bool = True) -> dict[str, np.
     """Decode one row group into ``{"agent_a.goal_xy": (n, K, 2), ...}`` numpy arrays.
 
     ``lane_ids=False`` skips the (K,) int64 lane-segment ids (only the CR metric needs them).
+    ``path`` is a local path or a URL.
     """
-    pf = pq.ParquetFile(path)
+    pf = open_parquet(path)
     check_schema_version(pf.schema_arrow.metadata, path)
     try:
         table = pf.read_row_group(row_group, columns=_read_columns(lane_ids))

@@ -70,10 +70,10 @@ class TrainRequest:
         progress: show tqdm bars.
     """
 
-    shards: Path
+    shards: Path | str
     out_dir: Path
     config: RunConfig = field(default_factory=RunConfig)
-    val_shards: Path | None = None
+    val_shards: Path | str | None = None
     device: str = "cpu"
     resume: bool = False
     max_steps: int | None = None
@@ -249,7 +249,7 @@ def _tensorboard(out_dir: Path) -> Any:
     return SummaryWriter(str(out_dir / "tensorboard"))
 
 
-def validate(model: TrainableModel, store: Path, config: RunConfig, device: torch.device,
+def validate(model: TrainableModel, store: Path | str, config: RunConfig, device: torch.device,
              limit_units: int | None = None, progress: bool = False) -> dict[str, float]:
     """Validation losses (teacher-forced) and joint metrics at K = 25 on ``store``."""
     model.eval()

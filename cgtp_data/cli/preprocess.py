@@ -16,7 +16,9 @@ from cgtp_data.cli._common import EXIT_FAILURES, EXIT_OK, EXIT_USAGE, setup_logg
 from cgtp_data.config import default_config_path, load_preprocess_config, with_overrides
 from cgtp_data.errors import CgtpError
 from cgtp_data.pipeline import PreprocessRequest, resolve_input_dirs, run_preprocess
+from cgtp_data.pipeline.executors import EXECUTORS
 from cgtp_data.scene import DatasetName
+from cgtp_data.store.fs import parse_location
 
 logger = logging.getLogger("cgtp-preprocess")
 
@@ -41,6 +43,14 @@ def _non_negative_int(text: str) -> int:
     return value
 
 
+def _location(text: str) -> Path | str:
+    """A path, or a URL (``s3://``, ``gs://``, ``file://``) whose filesystem is installed."""
+    try:
+        return parse_location(text)
+    except CgtpError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from exc
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="cgtp-preprocess",
@@ -53,17 +63,27 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--dataset", required=True, choices=[d.value for d in DatasetName],
                         help="dataset adapter that reads --raw-dir (required)")
-    parser.add_argument("--raw-dir", type=Path, default=None,
-                        help="dataset root (e.g. an Argoverse 1 'train/data' folder of CSVs); default: the "
-                             "built-in sample (argoverse, synthetic only)")
-    parser.add_argument("--map-dir", type=Path, default=None,
+    parser.add_argument("--raw-dir", type=_location, default=None,
+                        help="dataset root (e.g. an Argoverse 1 'train/data' folder of CSVs), a path or a URL "
+                             "(s3://, gs://: copied once per machine); default: the built-in sample (argoverse, "
+                             "synthetic only)")
+    parser.add_argument("--map-dir", type=_location, default=None,
                         help="folder of the maps (Argoverse 1: pruned_argoverse_<CITY>_<ID>_vector_map.xml); "
                              "default: the adapter's own default (the built-in sample's map with no --raw-dir)")
     parser.add_argument("--split", choices=["train", "val", "test"], default=None,
                         help="split written into the samples ('test': no labels); default: the config's split")
-    parser.add_argument("--out", type=Path, required=True,
-                        help="feature store directory, created or resumed (required)")
-    parser.add_argument("-j", "--jobs", type=_positive_int, default=1, help="worker processes (joblib); default: 1")
+    parser.add_argument("--out", type=_location, required=True,
+                        help="feature store, created or resumed: a directory or a URL such as s3://bucket/store "
+                             "(credentials from the environment or the fsspec config only) (required)")
+    parser.add_argument("-j", "--jobs", type=_positive_int, default=1,
+                        help="worker processes (joblib, or the workers of a Dask LocalCluster); default: 1")
+    parser.add_argument("--executor", choices=EXECUTORS, default="auto",
+                        help="how chunks run: serial, joblib (processes on this machine) or dask (a LocalCluster "
+                             "of -j workers, or the cluster of --scheduler); default: auto (serial for -j 1, "
+                             "else joblib)")
+    parser.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                        help="Dask scheduler address (tcp://host:8786) or scheduler JSON file, for --executor "
+                             "dask; default: start a LocalCluster")
     parser.add_argument("--config", type=Path, default=None,
                         help="preprocessing config TOML; default: pipelines/<dataset>.toml")
     parser.add_argument("--limit", type=_non_negative_int, default=None,
@@ -95,6 +115,8 @@ def main(argv: list[str] | None = None) -> int:
             cfg.validate()
         if args.no_map:
             cfg = with_overrides(cfg, use_map=False)
+        if args.scheduler is not None and args.executor != "dask":
+            parser.error("--scheduler needs --executor dask")
         raw_dir, map_dir = resolve_input_dirs(DatasetName(args.dataset), args.raw_dir, args.map_dir)
         summary = run_preprocess(
             PreprocessRequest(
@@ -106,6 +128,8 @@ def main(argv: list[str] | None = None) -> int:
                 limit=args.limit,
                 overwrite=args.overwrite,
                 progress=not args.no_progress,
+                executor=args.executor,
+                scheduler=args.scheduler,
             )
         )
     except CgtpError as exc:

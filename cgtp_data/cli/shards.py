@@ -19,6 +19,7 @@ from tqdm import tqdm
 
 from cgtp_data.cli._common import EXIT_FAILURES, EXIT_OK, EXIT_USAGE, setup_logging
 from cgtp_data.errors import CgtpError
+from cgtp_data.store.fs import is_url
 from cgtp_data.store.inspect import (
     AgentSummary,
     errors_report,
@@ -50,11 +51,18 @@ def _dump_json(data: Any, out: TextIO) -> None:
     out.write("\n")
 
 
-def _open(path: str) -> FeatureStore:
+def _store_location(path: str) -> Path | str:
+    """A store directory, or a URL (``s3://bucket/st``) that is read through fsspec."""
+    if is_url(path):
+        return path
     p = Path(path)
     if not p.is_dir():
         raise UsageError(f"{p}: no such store directory")
-    return FeatureStore.open(p)
+    return p
+
+
+def _open(path: str) -> FeatureStore:
+    return FeatureStore.open(_store_location(path))
 
 
 def _progress(total: int, desc: str, enabled: bool | None) -> tqdm:
@@ -204,9 +212,7 @@ def cmd_show(args: argparse.Namespace, out: TextIO) -> int:
 
 
 def cmd_validate(args: argparse.Namespace, out: TextIO) -> int:
-    path = Path(args.store)
-    if not path.is_dir():
-        raise UsageError(f"{path}: no such store directory")
+    path = _store_location(args.store)
     total = 0
     try:
         total = FeatureStore.open(path).num_samples

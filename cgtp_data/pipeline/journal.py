@@ -230,6 +230,7 @@ class ManifestKeeper:
         self._journals: dict[int, Journal] = {}
         self._lock = threading.Lock()
         self._dirty = True
+        self._manifest: Manifest | None = None  # the driver is the only writer: read it once
 
     @property
     def journals(self) -> list[Journal]:
@@ -272,7 +273,9 @@ class ManifestKeeper:
             if not (self._dirty or force or complete is not None):
                 return None
             journals = [self._journals[c] for c in sorted(self._journals)]
-            manifest = _write_from_journals(self.root, read_manifest(self.root), journals, complete)
+            if self._manifest is None:
+                self._manifest = read_manifest(self.root)
+            manifest = _write_from_journals(self.root, self._manifest, journals, complete)
             self._dirty = False
             return manifest
 

@@ -519,6 +519,20 @@ def parse_location(text: str) -> str | Path:
     return Path(text)
 
 
+def open_parquet(location: str | os.PathLike[str]) -> pq.ParquetFile:
+    """Open one Parquet file by local path or URL (the model's loader reads row groups this way)."""
+    if isinstance(location, str) and is_url(location) and url_protocol(location) != "file":
+        refuse_credentials(location)
+        require_filesystem(location)
+        from fsspec.core import url_to_fs
+
+        fs, path = url_to_fs(location)
+        return pq.ParquetFile(fs.open(path, "rb", block_size=READ_BLOCK_BYTES))
+    if isinstance(location, str) and is_url(location):
+        location = urlsplit(location).path
+    return pq.ParquetFile(os.fspath(location))
+
+
 @contextlib.contextmanager
 def _flock(path: Path) -> Iterator[None]:
     import fcntl

@@ -29,6 +29,16 @@ def _positive(text: str) -> int:
     return value
 
 
+def _store(text: str) -> Path | str:
+    """A store directory, or a URL (``s3://bucket/st``) read through fsspec."""
+    from cgtp_data.store.fs import parse_location
+
+    try:
+        return parse_location(text)
+    except CgtpError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from exc
+
+
 def default_config_path(model_name: str | None) -> Path:
     """``pipelines/train_<model>.toml`` of ``--model`` (``-`` read as ``_``), else ``pipelines/train_cgtp.toml``."""
     if model_name is not None:
@@ -46,8 +56,9 @@ def build_parser() -> argparse.ArgumentParser:
                     "halved every 30 epochs, batch 64. With no --shards, trains briefly on the store built from "
                     "the built-in synthetic sample (RUN_DIR/sample_store, built by cgtp-preprocess).",
         allow_abbrev=False, formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    p.add_argument("--shards", type=Path, default=None, help="training store (directory with manifest.json)")
-    p.add_argument("--val-shards", type=Path, default=None, help="validation store; adds val losses and joint "
+    p.add_argument("--shards", type=_store, default=None,
+                   help="training store (directory with manifest.json, or a URL such as s3://bucket/store)")
+    p.add_argument("--val-shards", type=_store, default=None, help="validation store; adds val losses and joint "
                                                                   "minADE/minFDE/MR per epoch")
     p.add_argument("--config", type=Path, default=None,
                    help="run config TOML (default: pipelines/train_<model>.toml for --model, else "
