@@ -1,19 +1,34 @@
-"""Loader throughput: collated samples/s from a store into PairBatch tensors, for 1 and 2 workers.
+"""Loader throughput: collated samples/s from a store into PairBatch tensors, in-process and with workers.
 
-    python benchmarks/bench_loader.py [--shards STORE] [--samples 2048] [--batch-size 64] [--workers 0 1 2]
+    python benchmarks/bench_loader.py [--shards STORE] [--samples 2000] [--batch-size 64] [--workers 0 1 2]
+                                      [--epochs 3] [--no-slots] [--read-ahead {auto,on,off}] [--persistent]
 
 Without --shards it builds a store of ``--samples`` synthetic samples at the paper's dims
 (T_obs 20, T_fut 30, O 14, P 6, G 200) with the test store builder, in a temporary directory.
 Lane-segment ids are not read (training does not need them). "workers 0" reads in the main
 process (one core); per-core figures divide by max(1, workers).
+
+For each setting it prints the best epoch of ``--epochs``:
+
+- samples/s over the whole epoch (worker start-up included) and in steady state (from the first
+  batch on, i.e. without the fork and first read of the workers);
+- the main process's CPU time (user + system, all its threads, not the workers') per batch in
+  steady state, and as a share of one core: what receiving batches costs the process that trains.
+
+``--no-slots`` sends batches the old way (one new shared-memory segment per batch) for comparison;
+``--read-ahead on`` also gives the in-process reader a read-ahead thread (default: workers only);
+``--persistent`` keeps one loader (and its workers) for all epochs, as ``cgtp-train`` does.
 """
 
 from __future__ import annotations
 
 import argparse
+import resource
+import statistics
 import sys
 import tempfile
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
@@ -24,28 +39,62 @@ from cgtp_model.data import StoreDataset, make_loader  # noqa: E402
 PAPER_DIMS = StoreDims(t_obs=20, t_fut=30, num_others=14, num_lanes=6, goals_per_lane=200, goal_spacing_m=0.5)
 
 
-def measure(store: Path, batch_size: int, workers: int, epochs: int) -> float:
-    ds = StoreDataset(store, batch_size=batch_size, shuffle=True, shuffle_buffer=1024, seed=0, lane_ids=False)
-    best = 0.0
+@dataclass(frozen=True)
+class Result:
+    epoch_rate: float  # samples/s, whole epoch
+    steady_rate: float  # samples/s after the first batch
+    main_ms_per_batch: float  # main-process CPU per batch after the first batch
+    main_core_share: float  # that CPU time / wall time
+
+
+def _cpu_s() -> float:
+    r = resource.getrusage(resource.RUSAGE_SELF)
+    return r.ru_utime + r.ru_stime
+
+
+def measure(store: Path, batch_size: int, workers: int, epochs: int, slots: bool,
+            read_ahead: bool | None, persistent: bool) -> Result:
+    ds = StoreDataset(store, batch_size=batch_size, shuffle=True, shuffle_buffer=1024, seed=0, lane_ids=False,
+                      read_ahead=read_ahead)
+    runs: list[Result] = []
+    kept = make_loader(ds, num_workers=workers, shared_slots=slots, persistent_workers=workers > 0) \
+        if persistent else None
     for epoch in range(epochs):
         ds.set_epoch(epoch)
-        loader = make_loader(ds, num_workers=workers)
-        n = 0
+        loader = kept if kept is not None else make_loader(ds, num_workers=workers, shared_slots=slots)
         start = time.perf_counter()
-        for batch in loader:
+        it = iter(loader)
+        first = next(it)
+        n, batches = len(first), 0
+        del first
+        t1, c1 = time.perf_counter(), _cpu_s()
+        for batch in it:
             n += len(batch)
-        best = max(best, n / (time.perf_counter() - start))
-    return best
+            batches += 1
+        end, c2 = time.perf_counter(), _cpu_s()
+        steady_n = n - batch_size
+        result = Result(n / (end - start), steady_n / max(end - t1, 1e-9), 1000 * (c2 - c1) / max(batches, 1),
+                        (c2 - c1) / max(end - t1, 1e-9))
+        runs.append(result)
+    # Rates: the best epoch (the machine is shared: the least disturbed one); main-process CPU: the median.
+    return Result(max(r.epoch_rate for r in runs), max(r.steady_rate for r in runs),
+                  statistics.median(r.main_ms_per_batch for r in runs),
+                  statistics.median(r.main_core_share for r in runs))
 
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--shards", type=Path, default=None)
-    p.add_argument("--samples", type=int, default=2048)
+    p.add_argument("--samples", type=int, default=2000)
     p.add_argument("--batch-size", type=int, default=64)
     p.add_argument("--workers", type=int, nargs="+", default=[0, 1, 2])
-    p.add_argument("--epochs", type=int, default=2, help="passes per setting; the best is reported")
+    p.add_argument("--epochs", type=int, default=3, help="passes per setting; the best is reported")
+    p.add_argument("--no-slots", action="store_true", help="one new shared-memory segment per batch (the old way)")
+    p.add_argument("--read-ahead", choices=["auto", "on", "off"], default="auto",
+                   help="background read of the next row group: auto = in workers only")
+    p.add_argument("--persistent", action="store_true", help="one loader and its workers for all epochs")
     args = p.parse_args()
+    read_ahead = {"auto": None, "on": True, "off": False}[args.read_ahead]
     with tempfile.TemporaryDirectory() as tmp:
         store = args.shards
         if store is None:
@@ -56,8 +105,10 @@ def main() -> None:
                                 rows_per_row_group=256)
             print(f"built {args.samples} samples in {time.perf_counter() - t0:.1f} s at {store}")
         for w in args.workers:
-            rate = measure(store, args.batch_size, w, args.epochs)
-            print(f"workers={w}: {rate:,.0f} samples/s ({rate / max(1, w):,.0f} per worker process)")
+            r = measure(store, args.batch_size, w, args.epochs, not args.no_slots, read_ahead, args.persistent)
+            print(f"workers={w}: {r.epoch_rate:,.0f} samples/s per epoch, {r.steady_rate:,.0f} in steady state "
+                  f"({r.steady_rate / max(1, w):,.0f} per worker process); main process {r.main_ms_per_batch:.2f} ms "
+                  f"CPU per batch, {100 * r.main_core_share:.0f}% of a core")
 
 
 if __name__ == "__main__":

@@ -372,9 +372,10 @@ def _train(request: TrainRequest) -> TrainSummary:
     steps_this_run = 0
     stopped = False
     model.train()
+    # One loader for the whole run: its workers (and their shared-memory slots) persist across epochs.
+    loader = make_loader(dataset, tc.num_workers, device=device, persistent_workers=tc.num_workers > 0)
     while epoch < tc.epochs and not stopped:
         dataset.set_epoch(epoch)
-        loader = make_loader(dataset, tc.num_workers, pin_memory=device.type == "cuda")
         meter = _Meter()
         if resumed_meter is not None and step_in_epoch > 0:
             meter.sums.update(resumed_meter[0])
