@@ -14,16 +14,36 @@
   next pool, and the last one is yielded as a smaller batch (or dropped with ``drop_last``).
 
 All work is vectorised over rows; there is no Python loop over samples.
+
+Crossing the process boundary (``make_loader(num_workers > 0)``): a batch is ~36 tensors. Sent as
+they are, each becomes its own shared-memory segment that the worker allocates and fills and the
+main process maps, then unmaps and frees (page by page) when the batch dies: about 2.5 ms of the
+main process's CPU per 7.5 MB batch. Instead the main process allocates, before the workers start,
+a ring of shared-memory *slots* per worker (:class:`SharedSlots`, ``prefetch + 2`` slots of one
+batch each). A worker packs each batch into a free slot of its ring (one copy, 64-byte aligned,
+layout :class:`BatchLayout`) and sends only ``(slot, rows, sample ids)``; the main process wraps
+views of its own, permanent mapping of that slot (no mmap, no page faults after the first use)
+and hands the slot back when the batch's tensors are freed. If every slot of a worker is still
+held (a consumer that keeps many batches alive), the worker falls back to one freshly allocated
+buffer per batch, so nothing ever waits on the consumer. One-buffer batches also move into pinned
+memory and to the GPU in one copy instead of 36 (:meth:`PairBatch.to`). Workers read the next row
+group in a background thread while they collate the current one (Parquet decoding releases the
+GIL), and the epoch lives in shared memory so persistent workers follow :meth:`StoreDataset.set_epoch`.
 """
 
 from __future__ import annotations
 
+import functools
 import logging
+import math
+import uuid
 import warnings
-from collections.abc import Iterator, Sequence
+import weakref
+from collections.abc import Callable, Iterator, Sequence
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, fields
 from pathlib import Path
-from typing import Final
+from typing import Any, Final
 
 import numpy as np
 import pyarrow as pa
@@ -35,6 +55,8 @@ from cgtp_data.store.fs import open_parquet, open_root
 from cgtp_data.store.manifest import MANIFEST_NAME, Manifest, read_manifest
 from cgtp_data.store.schema import (
     AGENT_COLUMNS,
+    F_A,
+    F_L,
     META_DIMS,
     META_SCHEMA_VERSION,
     StoreDims,
@@ -142,12 +164,31 @@ class PairBatch:
     def __len__(self) -> int:
         return len(self.sample_id)
 
+    def _packed_buffer(self) -> tuple[torch.Tensor, BatchLayout] | None:
+        """The one uint8 buffer every tensor is a view of (see :func:`pack_batch`), if still so."""
+        packed: tuple[torch.Tensor, BatchLayout] | None = getattr(self, "_packed", None)
+        if packed is None:
+            return None
+        ptr = packed[0].untyped_storage().data_ptr()
+        if any(t.untyped_storage().data_ptr() != ptr for _, _, t in _batch_tensors(self)):
+            return None  # a field was replaced after packing
+        return packed
+
     def to(self, device: torch.device | str, non_blocking: bool = False) -> PairBatch:
+        """The batch on ``device``: one copy of the packed buffer when there is one, else one per tensor."""
+        packed = self._packed_buffer()
+        if packed is not None:
+            moved = packed[0].to(device, non_blocking=non_blocking)
+            return self if moved is packed[0] else unpack_batch(moved, packed[1], self.sample_id)
         return PairBatch(self.a.to(device, non_blocking), self.b.to(device, non_blocking),
                          self.has_future.to(device, non_blocking=non_blocking),
                          self.is_junction.to(device, non_blocking=non_blocking), self.sample_id)
 
     def pin_memory(self) -> PairBatch:
+        """The batch in page-locked memory (one copy of the packed buffer when there is one)."""
+        packed = self._packed_buffer()
+        if packed is not None:
+            return unpack_batch(packed[0].pin_memory(), packed[1], self.sample_id)
         return PairBatch(self.a.pin_memory(), self.b.pin_memory(), self.has_future.pin_memory(),
                          self.is_junction.pin_memory(), self.sample_id)
 
@@ -291,33 +332,231 @@ def _collate(arrays: dict[str, np.ndarray], dims: StoreDims) -> PairBatch:
     )
 
 
-def pack_batch(batch: PairBatch) -> PairBatch:
-    """The same batch with all tensors as views of one buffer per dtype.
+# --------------------------------------------------------------------------- one buffer per batch
+_ALIGN: Final = 64
+"""Byte alignment of every tensor inside a packed buffer (any dtype's view is then aligned)."""
 
-    A DataLoader worker sends every tensor storage through its own shared-memory segment; packing
-    cuts that from ~34 storages per batch to 4, which is most of the cost of moving a batch between
-    processes.
+
+@dataclass(frozen=True)
+class TensorPlace:
+    """Where one tensor of a batch lies in a packed buffer: ``buffer[offset : offset + nbytes]``."""
+
+    side: str  # "a", "b", or "" for the pair-level tensors
+    name: str
+    dtype: torch.dtype
+    shape: tuple[int, ...]
+    offset: int
+    nbytes: int
+
+
+@dataclass(frozen=True)
+class BatchLayout:
+    """The byte layout of a batch of ``rows`` samples in one uint8 buffer of ``nbytes`` bytes."""
+
+    rows: int
+    places: tuple[TensorPlace, ...]
+    nbytes: int
+
+
+_AGENT_FIELDS: Final = tuple(f.name for f in fields(AgentBatch))
+
+
+def _batch_tensors(batch: PairBatch) -> list[tuple[str, str, torch.Tensor]]:
+    """(side, field, tensor) of every tensor of a batch, in layout order."""
+    out = [(side, name, getattr(block, name)) for side, block in (("a", batch.a), ("b", batch.b))
+           for name in _AGENT_FIELDS]
+    out += [("", "has_future", batch.has_future), ("", "is_junction", batch.is_junction)]
+    return out
+
+
+def _layout(rows: int, specs: Sequence[tuple[str, str, torch.dtype, tuple[int, ...]]]) -> BatchLayout:
+    places = []
+    offset = 0
+    for side, name, dtype, shape in specs:
+        nbytes = math.prod(shape) * torch.empty((), dtype=dtype).element_size()
+        places.append(TensorPlace(side, name, dtype, tuple(shape), offset, nbytes))
+        offset += -(-nbytes // _ALIGN) * _ALIGN
+    return BatchLayout(rows, tuple(places), max(offset, _ALIGN))
+
+
+def batch_layout(batch: PairBatch) -> BatchLayout:
+    """The layout of an existing batch (its tensors' dtypes and shapes, in :func:`_batch_tensors` order)."""
+    return _layout(len(batch), [(side, name, t.dtype, tuple(t.shape)) for side, name, t in _batch_tensors(batch)])
+
+
+def layout_for(dims: StoreDims, rows: int, lane_ids: bool) -> BatchLayout:
+    """The layout of a batch of ``rows`` samples of a store with ``dims``, without reading one (sizes slots)."""
+    o1, tv, p, g1, k = dims.num_agents, dims.t_obs - 1, dims.num_lanes, dims.goals_per_lane - 1, dims.num_goals
+    f32, b8, i64 = torch.float32, torch.bool, torch.int64
+    agent: dict[str, tuple[torch.dtype, tuple[int, ...]]] = {
+        "agent_vectors": (f32, (o1, tv, F_A)), "agent_vectors_valid": (b8, (o1, tv)),
+        "lane_vectors": (f32, (p, g1, F_L)), "lane_vectors_valid": (b8, (p, g1)),
+        "goal_xy": (f32, (k, 2)), "goal_valid": (b8, (k,)), "goal_lane_segment_id": (i64, (k if lane_ids else 0,)),
+        "history_xy": (f32, (dims.t_obs, 2)), "history_valid": (b8, (dims.t_obs,)),
+        "future_xy": (f32, (dims.t_fut, 2)), "future_valid": (b8, (dims.t_fut,)), "velocity_xy": (f32, (2,)),
+        "world_to_agent": (torch.float64, (3,)), "box_length_width": (f32, (2,)), "goal_target_index": (i64, ()),
+        "goal_target_offset": (f32, (2,)), "lane_fallback": (b8, ()),
+    }
+    specs = [(side, name, agent[name][0], (rows, *agent[name][1])) for side in ("a", "b") for name in _AGENT_FIELDS]
+    specs += [("", "has_future", b8, (rows,)), ("", "is_junction", b8, (rows,))]
+    return _layout(rows, specs)
+
+
+def pack_into(batch: PairBatch, buffer: torch.Tensor) -> BatchLayout:
+    """Copy every tensor of ``batch`` into the 1-D uint8 ``buffer`` (at least ``layout.nbytes`` long)."""
+    layout = batch_layout(batch)
+    for (_, _, tensor), place in zip(_batch_tensors(batch), layout.places, strict=True):
+        if place.nbytes:
+            buffer[place.offset : place.offset + place.nbytes].view(place.dtype).view(place.shape).copy_(tensor)
+    return layout
+
+
+def unpack_batch(buffer: torch.Tensor, layout: BatchLayout, sample_id: list[str]) -> PairBatch:
+    """A batch whose tensors are views of ``buffer`` (a 1-D uint8 tensor on any device) laid out by ``layout``."""
+    views: dict[tuple[str, str], torch.Tensor] = {}
+    for place in layout.places:
+        chunk = buffer[place.offset : place.offset + place.nbytes]
+        views[(place.side, place.name)] = chunk.view(place.dtype).view(place.shape)
+    batch = PairBatch(
+        AgentBatch(**{name: views[("a", name)] for name in _AGENT_FIELDS}),
+        AgentBatch(**{name: views[("b", name)] for name in _AGENT_FIELDS}),
+        views[("", "has_future")], views[("", "is_junction")], sample_id,
+    )
+    batch._packed = (buffer, layout)  # type: ignore[attr-defined]
+    return batch
+
+
+def pack_batch(batch: PairBatch) -> PairBatch:
+    """The same batch with all tensors as views of one freshly allocated uint8 buffer.
+
+    A DataLoader worker sends every tensor storage through its own shared-memory segment; one buffer
+    makes it one segment per batch, and one copy to pinned memory or to the GPU.
     """
-    tensors: list[tuple[str, str, torch.Tensor]] = []
-    for side, block in (("a", batch.a), ("b", batch.b)):
-        tensors.extend((side, f.name, getattr(block, f.name)) for f in fields(block))
-    tensors.append(("", "has_future", batch.has_future))
-    tensors.append(("", "is_junction", batch.is_junction))
-    by_dtype: dict[torch.dtype, list[int]] = {}
-    for i, (_, _, t) in enumerate(tensors):
-        by_dtype.setdefault(t.dtype, []).append(i)
-    packed: list[torch.Tensor] = [t for _, _, t in tensors]
-    for indices in by_dtype.values():
-        flat = torch.cat([tensors[i][2].reshape(-1) for i in indices])
-        offset = 0
-        for i in indices:
-            t = tensors[i][2]
-            packed[i] = flat[offset : offset + t.numel()].view(t.shape)
-            offset += t.numel()
-    values = {(side, name): packed[i] for i, (side, name, _) in enumerate(tensors)}
-    a = AgentBatch(**{f.name: values[("a", f.name)] for f in fields(AgentBatch)})
-    b = AgentBatch(**{f.name: values[("b", f.name)] for f in fields(AgentBatch)})
-    return PairBatch(a, b, values[("", "has_future")], values[("", "is_junction")], batch.sample_id)
+    layout = batch_layout(batch)
+    buffer = torch.empty(layout.nbytes, dtype=torch.uint8)
+    pack_into(batch, buffer)
+    return unpack_batch(buffer, layout, batch.sample_id)
+
+
+# --------------------------------------------------------------------------- shared-memory slots
+_SLOTS: weakref.WeakValueDictionary[str, SharedSlots] = weakref.WeakValueDictionary()
+"""The main process's slot rings by token, for batches that arrive through the pin-memory thread."""
+
+
+class _Lease:
+    """Holds one slot for the main process; the slot goes back to its worker when the lease is freed.
+
+    Exposes the slot's bytes through ``__array_interface__``, so ``np.asarray(lease)`` is an array
+    whose base is the lease: every tensor made from it keeps the lease (and the slot) alive.
+    """
+
+    def __init__(self, slots: SharedSlots, slot: int, nbytes: int) -> None:
+        self._slots = slots
+        self._slot = slot
+        row = slots.buffers[slot]
+        self.__array_interface__ = {"shape": (nbytes,), "typestr": "|u1", "data": (row.data_ptr(), False),
+                                    "version": 3}
+
+    def __del__(self) -> None:
+        self._slots.release(self._slot)
+
+
+class SharedSlots:
+    """Per-worker rings of shared-memory batch slots, made by the main process before the workers start.
+
+    Args:
+        num_workers: DataLoader workers. per_worker: slots in each worker's ring.
+        layout: the layout of a full batch (sizes the slots). dims, lane_ids: for the layouts of
+            shorter batches.
+
+    ``state[slot]`` is 0 when the slot is free and 1 while the main process holds its batch; only a
+    worker sets 1 (on a free slot of its own ring) and only the main process sets 0 (when the
+    batch's tensors are freed), so no lock is needed.
+    """
+
+    def __init__(self, num_workers: int, per_worker: int, layout: BatchLayout, dims: StoreDims,
+                 lane_ids: bool) -> None:
+        self.token = uuid.uuid4().hex
+        self.num_workers, self.per_worker = num_workers, per_worker
+        self.slot_bytes = layout.nbytes
+        self.dims, self.lane_ids, self.batch_size = dims, lane_ids, layout.rows
+        self.buffers = torch.empty((num_workers * per_worker, self.slot_bytes), dtype=torch.uint8).share_memory_()
+        self.state = torch.zeros(num_workers * per_worker, dtype=torch.int32).share_memory_()
+        self._state_np = self.state.numpy()
+        self._cursor = [0] * num_workers
+        _SLOTS[self.token] = self
+
+    def __getstate__(self) -> dict[str, Any]:
+        return {k: v for k, v in self.__dict__.items() if k not in ("_state_np", "_layouts")}
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.__dict__.update(state)
+        self._state_np = self.state.numpy()
+
+    def layout(self, rows: int) -> BatchLayout:
+        """The layout of a batch of ``rows`` samples (cached: a full batch, and the last short one)."""
+        cache: dict[int, BatchLayout] = self.__dict__.setdefault("_layouts", {})
+        layout = cache.get(rows)
+        if layout is None:
+            layout = cache[rows] = layout_for(self.dims, rows, self.lane_ids)
+        return layout
+
+    # ----------------------------------------------------------------------------- worker side
+    def put(self, worker: int, batch: PairBatch) -> SlotBatch | None:
+        """Pack ``batch`` into a free slot of ``worker``'s ring; None when none is free."""
+        for step in range(self.per_worker):
+            k = (self._cursor[worker] + step) % self.per_worker
+            slot = worker * self.per_worker + k
+            if self._state_np[slot] == 0:
+                layout = pack_into(batch, self.buffers[slot])
+                if layout != self.layout(len(batch)):
+                    raise SchemaMismatchError(f"batch layout {layout} differs from the slot layout of the store")
+                self._state_np[slot] = 1
+                self._cursor[worker] = (k + 1) % self.per_worker
+                return SlotBatch(self.token, slot, len(batch), batch.sample_id)
+        return None
+
+    # ----------------------------------------------------------------------------- main side
+    def open(self, item: SlotBatch) -> PairBatch:
+        """The batch in slot ``item.slot`` as views of this process's mapping; the slot is held until freed."""
+        layout = self.layout(item.rows)
+        lease = _Lease(self, item.slot, layout.nbytes)
+        with warnings.catch_warnings():
+            warnings.filterwarnings("ignore", message="The given NumPy array is not writable")
+            buffer = torch.from_numpy(np.asarray(lease))
+        return unpack_batch(buffer, layout, item.sample_id)
+
+    def release(self, slot: int) -> None:
+        self._state_np[slot] = 0
+
+
+@dataclass(frozen=True)
+class SlotBatch:
+    """What a worker sends for a batch packed into a slot: the slot, its rows and sample ids (no tensors)."""
+
+    token: str
+    slot: int
+    rows: int
+    sample_id: list[str]
+
+    def open(self) -> PairBatch:
+        slots = _SLOTS.get(self.token)
+        if slots is None:
+            raise StoreError("a loader batch arrived after its DataLoader was gone")
+        return slots.open(self)
+
+    def pin_memory(self) -> PairBatch:
+        """Called by the DataLoader's pin-memory thread: one copy into pinned memory, the slot freed at once."""
+        return self.open().pin_memory()
+
+
+def _attach_slots(slots: SharedSlots, user_init: Callable[[int], None] | None, worker_id: int) -> None:
+    """``worker_init_fn``: give this worker's copy of the dataset the slot rings."""
+    info = get_worker_info()
+    if info is not None and isinstance(info.dataset, StoreDataset):
+        info.dataset._slots = slots
+    if user_init is not None:
+        user_init(worker_id)
 
 
 def _concat(parts: Sequence[dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
@@ -347,6 +586,8 @@ class StoreDataset(IterableDataset[PairBatch]):
         rank, world_size: distributed position; ``None`` reads ``torch.distributed`` if initialised.
         limit: read at most this many units (row groups) per epoch, over all consumers (smoke runs).
         lane_ids: also read the goal lane-segment ids (needed by the CR metric, not by training).
+        read_ahead: read the next row group in a background thread while the current one is collated;
+            None: in DataLoader workers only (the main process stays single-threaded).
     """
 
     def __init__(
@@ -361,6 +602,7 @@ class StoreDataset(IterableDataset[PairBatch]):
         world_size: int | None = None,
         limit: int | None = None,
         lane_ids: bool = True,
+        read_ahead: bool | None = None,
     ) -> None:
         super().__init__()
         if batch_size < 1:
@@ -377,15 +619,22 @@ class StoreDataset(IterableDataset[PairBatch]):
         self.world_size = world_size
         self.limit = limit
         self.lane_ids = lane_ids
-        self.epoch = 0
+        self.read_ahead = read_ahead
+        # The epoch lives in shared memory, so persistent DataLoader workers see set_epoch().
+        self._epoch = torch.zeros((), dtype=torch.int64).share_memory_()
+        self._slots: SharedSlots | None = None  # set inside DataLoader workers by make_loader
 
     @property
     def dims(self) -> StoreDims:
         return self.info.dims
 
+    @property
+    def epoch(self) -> int:
+        return int(self._epoch)
+
     def set_epoch(self, epoch: int) -> None:
-        """Choose the epoch whose permutation the next iteration uses."""
-        self.epoch = epoch
+        """Choose the epoch whose permutation the next iteration uses (also in persistent workers)."""
+        self._epoch.fill_(epoch)
 
     def epoch_units(self) -> list[tuple[str, int, int]]:
         """All units of the current epoch in their (seeded) order, before splitting."""
@@ -412,14 +661,37 @@ class StoreDataset(IterableDataset[PairBatch]):
         num_consumers = self.world_size * num_workers
         units = self.consumer_units(consumer, num_consumers)
         rng = np.random.default_rng([self.seed, self.epoch, consumer, 0xB0FF])
-        for batch in self._batches(units, rng):
-            yield pack_batch(batch) if worker is not None else batch
+        read_ahead = self.read_ahead if self.read_ahead is not None else worker is not None
+        slots = self._slots if worker is not None else None
+        for batch in self._batches(units, rng, read_ahead):
+            if worker is None:
+                yield batch
+                continue
+            in_slot = slots.put(worker.id, batch) if slots is not None else None
+            yield in_slot if in_slot is not None else pack_batch(batch)  # type: ignore[misc]
 
-    def _batches(self, units: list[tuple[str, int, int]], rng: np.random.Generator) -> Iterator[PairBatch]:
+    def _read(self, units: list[tuple[str, int, int]], read_ahead: bool) -> Iterator[dict[str, np.ndarray]]:
+        """Decoded units in order; with ``read_ahead`` the next one is read in a thread meanwhile."""
+        if not read_ahead or len(units) < 2:
+            for path, row_group, _ in units:
+                yield read_unit(path, row_group, self.lane_ids)
+            return
+        pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="cgtp-read-ahead")
+        try:
+            pending: Future[dict[str, np.ndarray]] = pool.submit(read_unit, units[0][0], units[0][1], self.lane_ids)
+            for path, row_group, _ in units[1:]:
+                current = pending.result()
+                pending = pool.submit(read_unit, path, row_group, self.lane_ids)
+                yield current
+            yield pending.result()
+        finally:
+            pool.shutdown(wait=True, cancel_futures=True)
+
+    def _batches(self, units: list[tuple[str, int, int]], rng: np.random.Generator,
+                 read_ahead: bool = False) -> Iterator[PairBatch]:
         pool: list[dict[str, np.ndarray]] = []
         pooled = 0
-        for path, row_group, _ in units:
-            arrays = read_unit(path, row_group, self.lane_ids)
+        for arrays in self._read(units, read_ahead):
             pool.append(arrays)
             pooled += _rows(arrays)
             if pooled >= max(self.shuffle_buffer, self.batch_size):
@@ -449,13 +721,54 @@ def _dist_position() -> tuple[int, int]:
     return 0, 1
 
 
-def make_loader(dataset: StoreDataset, num_workers: int = 0, pin_memory: bool = False) -> torch.utils.data.DataLoader:
-    """A DataLoader over already-collated batches (``batch_size=None``)."""
-    return torch.utils.data.DataLoader(
+class StoreLoader(torch.utils.data.DataLoader):
+    """A DataLoader whose workers hand batches over in shared-memory slots (see the module docstring)."""
+
+    def __init__(self, dataset: StoreDataset, slots: SharedSlots | None, **kwargs: Any) -> None:
+        super().__init__(dataset, **kwargs)
+        self.slots = slots  # kept alive (and registered) for as long as the loader lives
+
+    def __iter__(self) -> Iterator[PairBatch]:  # type: ignore[override]
+        for item in super().__iter__():
+            yield item.open() if isinstance(item, SlotBatch) else item
+
+
+def make_loader(dataset: StoreDataset, num_workers: int = 0, pin_memory: bool | None = None,
+                device: torch.device | str | None = None, prefetch_factor: int | None = None,
+                shared_slots: bool = True, persistent_workers: bool = False) -> torch.utils.data.DataLoader:
+    """A DataLoader over already-collated batches (``batch_size=None``).
+
+    Args:
+        num_workers: worker processes (0: read in this process).
+        pin_memory: copy batches into page-locked memory (in the DataLoader's pin thread, one copy per
+            batch); None: when ``device`` is a CUDA device. Then ``batch.to(device, non_blocking=True)``
+            is one asynchronous copy per batch.
+        device: where the batches will go (only used for the defaults).
+        prefetch_factor: batches each worker keeps ready; None: 2, and at least 4 over all workers.
+        shared_slots: hand batches over in shared-memory slots (``prefetch_factor + 2`` per worker, one
+            batch each: about 7.5 MB at batch 64 and the paper's dims); False: one new segment per batch.
+        persistent_workers: keep the workers (and their slots) from one ``iter()`` to the next: create
+            the loader once and call ``dataset.set_epoch(e)`` before each epoch.
+    """
+    is_cuda = device is not None and torch.device(device).type == "cuda"
+    pin = is_cuda if pin_memory is None else pin_memory
+    if num_workers <= 0:
+        return torch.utils.data.DataLoader(dataset, batch_size=None, num_workers=0, pin_memory=pin)
+    prefetch = prefetch_factor if prefetch_factor is not None else max(2, math.ceil(4 / num_workers))
+    slots = None
+    if shared_slots:
+        layout = layout_for(dataset.dims, dataset.batch_size, dataset.lane_ids)
+        try:
+            slots = SharedSlots(num_workers, prefetch + 2, layout, dataset.dims, dataset.lane_ids)
+        except RuntimeError as exc:  # e.g. a small /dev/shm in a container
+            logger.warning("no shared-memory batch slots (%s); workers send each batch in a new segment", exc)
+    return StoreLoader(
         dataset,
+        slots,
         batch_size=None,
         num_workers=num_workers,
-        pin_memory=pin_memory,
-        persistent_workers=False,
-        prefetch_factor=4 if num_workers > 0 else None,
+        pin_memory=pin,
+        persistent_workers=persistent_workers,
+        prefetch_factor=prefetch,
+        worker_init_fn=functools.partial(_attach_slots, slots, None) if slots is not None else None,
     )
