@@ -13,7 +13,9 @@ For each setting it prints the best epoch of ``--epochs``:
 - samples/s over the whole epoch (worker start-up included) and in steady state (from the first
   batch on, i.e. without the fork and first read of the workers);
 - the main process's CPU time (user + system, all its threads, not the workers') per batch in
-  steady state, and as a share of one core: what receiving batches costs the process that trains.
+  steady state, and as a share of one core: what receiving batches costs the process that trains;
+- the workers' CPU time per batch over the epoch (start-up included; not with --persistent), which
+  compares with the main process's CPU per batch in-process: the cost of producing a batch.
 
 ``--no-slots`` sends batches the old way (one new shared-memory segment per batch) for comparison;
 ``--read-ahead on`` also gives the in-process reader a read-ahead thread (default: workers only);
@@ -45,10 +47,11 @@ class Result:
     steady_rate: float  # samples/s after the first batch
     main_ms_per_batch: float  # main-process CPU per batch after the first batch
     main_core_share: float  # that CPU time / wall time
+    worker_ms_per_batch: float  # CPU of the worker processes per batch, whole epoch (0 in-process)
 
 
-def _cpu_s() -> float:
-    r = resource.getrusage(resource.RUSAGE_SELF)
+def _cpu_s(who: int = resource.RUSAGE_SELF) -> float:
+    r = resource.getrusage(who)
     return r.ru_utime + r.ru_stime
 
 
@@ -62,7 +65,7 @@ def measure(store: Path, batch_size: int, workers: int, epochs: int, slots: bool
     for epoch in range(epochs):
         ds.set_epoch(epoch)
         loader = kept if kept is not None else make_loader(ds, num_workers=workers, shared_slots=slots)
-        start = time.perf_counter()
+        start, w0 = time.perf_counter(), _cpu_s(resource.RUSAGE_CHILDREN)
         it = iter(loader)
         first = next(it)
         n, batches = len(first), 0
@@ -72,14 +75,19 @@ def measure(store: Path, batch_size: int, workers: int, epochs: int, slots: bool
             n += len(batch)
             batches += 1
         end, c2 = time.perf_counter(), _cpu_s()
+        del it
+        if not persistent:
+            del loader  # its workers exit and are reaped: their CPU time shows in RUSAGE_CHILDREN
         steady_n = n - batch_size
         result = Result(n / (end - start), steady_n / max(end - t1, 1e-9), 1000 * (c2 - c1) / max(batches, 1),
-                        (c2 - c1) / max(end - t1, 1e-9))
+                        (c2 - c1) / max(end - t1, 1e-9),
+                        1000 * (_cpu_s(resource.RUSAGE_CHILDREN) - w0) / (batches + 1))
         runs.append(result)
     # Rates: the best epoch (the machine is shared: the least disturbed one); main-process CPU: the median.
     return Result(max(r.epoch_rate for r in runs), max(r.steady_rate for r in runs),
                   statistics.median(r.main_ms_per_batch for r in runs),
-                  statistics.median(r.main_core_share for r in runs))
+                  statistics.median(r.main_core_share for r in runs),
+                  statistics.median(r.worker_ms_per_batch for r in runs))
 
 
 def main() -> None:
@@ -108,7 +116,8 @@ def main() -> None:
             r = measure(store, args.batch_size, w, args.epochs, not args.no_slots, read_ahead, args.persistent)
             print(f"workers={w}: {r.epoch_rate:,.0f} samples/s per epoch, {r.steady_rate:,.0f} in steady state "
                   f"({r.steady_rate / max(1, w):,.0f} per worker process); main process {r.main_ms_per_batch:.2f} ms "
-                  f"CPU per batch, {100 * r.main_core_share:.0f}% of a core")
+                  f"CPU per batch, {100 * r.main_core_share:.0f}% of a core"
+                  + (f"; workers {r.worker_ms_per_batch:.2f} ms CPU per batch" if w and not args.persistent else ""))
 
 
 if __name__ == "__main__":

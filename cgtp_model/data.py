@@ -458,7 +458,10 @@ class _Lease:
                                     "version": 3}
 
     def __del__(self) -> None:
-        self._slots.release(self._slot)
+        try:
+            self._slots.release(self._slot)
+        except Exception:  # noqa: BLE001 - interpreter shutdown: the slots are going away too
+            pass
 
 
 class SharedSlots:
