@@ -221,7 +221,10 @@ class ManifestKeeper:
 
     It rereads only the journals of chunks it has not yet seen complete, and rewrites the manifest
     only when a journal changed, so it can be called every second (local) or every few seconds
-    (object stores) for the whole run. Thread-safe (the progress thread and the run loop both call it).
+    (object stores) for the whole run. A periodic poll (``changed_only``) lists ``progress/`` once and
+    rereads only the journals whose version (mtime and size, or ETag) moved: on an object store that
+    is one LIST and a GET per changed journal, not a GET per chunk. Thread-safe (the progress thread
+    and the run loop both call it).
     """
 
     def __init__(self, store: StoreLike, num_chunks: int) -> None:
@@ -231,6 +234,7 @@ class ManifestKeeper:
         self._lock = threading.Lock()
         self._dirty = True
         self._manifest: Manifest | None = None  # the driver is the only writer: read it once
+        self._versions: dict[str, str] = {}
 
     @property
     def journals(self) -> list[Journal]:
@@ -247,11 +251,20 @@ class ManifestKeeper:
             journal = self._journals.get(chunk)
             return journal is not None and journal.complete
 
-    def poll(self, chunks: list[int] | None = None) -> bool:
-        """Reread journals (of ``chunks``, default every chunk not known complete); True if one changed."""
+    def poll(self, chunks: list[int] | None = None, changed_only: bool = False) -> bool:
+        """Reread journals (of ``chunks``, default every chunk not known complete); True if one changed.
+
+        ``changed_only``: list ``progress/`` first and reread only journals whose version changed.
+        """
         with self._lock:
             todo = chunks if chunks is not None else [
                 c for c in range(self.num_chunks) if not (c in self._journals and self._journals[c].complete)]
+        if changed_only:
+            versions = self.root.versions(PROGRESS_DIR)
+            with self._lock:
+                moved = {rel for rel, v in versions.items() if self._versions.get(rel) != v}
+                self._versions = versions
+            todo = [c for c in todo if journal_name(c) in moved]
         changed = False
         for chunk in todo:
             journal = read_journal(self.root, chunk)
@@ -279,8 +292,9 @@ class ManifestKeeper:
             self._dirty = False
             return manifest
 
-    def refresh(self, complete: bool | None = None, chunks: list[int] | None = None) -> Manifest | None:
-        self.poll(chunks)
+    def refresh(self, complete: bool | None = None, chunks: list[int] | None = None,
+                changed_only: bool = False) -> Manifest | None:
+        self.poll(chunks, changed_only)
         return self.write(complete)
 
 

@@ -225,7 +225,7 @@ class _ProgressMonitor:
         while not self._stop.wait(self._interval):
             if time.monotonic() - last_manifest >= self._manifest_every:
                 try:
-                    self.keeper.refresh()
+                    self.keeper.refresh(changed_only=True)
                 except Exception as exc:  # noqa: BLE001 - a failed refresh is retried; the run goes on
                     logger.warning("manifest refresh failed (retrying): %s", exc)
                 last_manifest = time.monotonic()

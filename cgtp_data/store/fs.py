@@ -224,6 +224,13 @@ class StoreRoot(ABC):
         """
 
     @abstractmethod
+    def versions(self, prefix: str) -> dict[str, str]:
+        """Every file under ``prefix`` with a token that changes when the file is rewritten (one listing).
+
+        Lets the writer's driver reread only the journals that changed; not used by readers.
+        """
+
+    @abstractmethod
     def exists(self) -> bool:
         """The root itself exists (a local folder; for object stores: any object under the prefix)."""
 
@@ -309,6 +316,16 @@ class LocalRoot(StoreRoot):
         if not base.is_dir():
             return []
         return sorted(p.relative_to(self.path).as_posix() for p in base.rglob("*") if p.is_file())
+
+    def versions(self, prefix: str) -> dict[str, str]:
+        out = {}
+        for rel in self.list_files(prefix):
+            try:
+                st = self._p(rel).stat()
+            except FileNotFoundError:
+                continue
+            out[rel] = f"{st.st_mtime_ns}-{st.st_size}-{st.st_ino}"
+        return out
 
     def exists(self) -> bool:
         return self.path.exists()
@@ -421,6 +438,22 @@ class ObjectRoot(StoreRoot):
             return []
         strip = self.root + "/"
         return sorted(str(p)[len(strip):] for p in found if str(p).startswith(strip))
+
+    def versions(self, prefix: str) -> dict[str, str]:
+        base = self._p(prefix)
+        self.fs.invalidate_cache(base)
+        try:
+            found = self.fs.find(base, detail=True)
+        except FileNotFoundError:
+            return {}
+        strip = self.root + "/"
+        out = {}
+        for path, info in found.items():
+            if str(path).startswith(strip):
+                token = info.get("ETag") or info.get("etag") or info.get("md5Hash") or ""
+                when = info.get("LastModified") or info.get("mtime") or info.get("updated") or info.get("created")
+                out[str(path)[len(strip):]] = f"{token}-{when}-{info.get('size', '')}"
+        return out
 
     def exists(self) -> bool:
         return bool(self.list_files())

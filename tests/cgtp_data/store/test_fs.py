@@ -282,3 +282,42 @@ def test_lock_holder_json_round_trip() -> None:
     assert LockHolder.parse(holder.to_bytes()) == holder
     assert LockHolder.parse(json.dumps({"pid": 3, "host": "x", "started_utc": "t"})) == LockHolder(3, "x", "t")
     assert LockHolder.parse(b"") is None
+
+
+@pytest.mark.unit
+@pytest.mark.parametrize("where", ["local", "memory"])
+def test_manifest_keeper_rereads_only_changed_journals(tmp_path: Path, mem_url: str, where: str,
+                                                       monkeypatch: pytest.MonkeyPatch) -> None:
+    from cgtp_data import __version__
+    from cgtp_data.pipeline.journal import Journal, ManifestKeeper, journal_name, prepare_store
+    from cgtp_data.store.manifest import ShardEntry
+
+    store = str(tmp_path / "st") if where == "local" else mem_url
+    cfg = small_config()
+    prepare_store(store, cfg, cfg.content_hash(__version__), 10, overwrite=False)
+    root = open_root(store)
+
+    def put(chunk: int, shards: int) -> None:
+        j = Journal(chunk, "h", "d", 5, done_keys=[f"k{chunk}-{i}" for i in range(shards)],
+                    shards=[ShardEntry(f"shards/train-c{chunk:05d}-{i:04d}.parquet", 1, 10, "x", 1)
+                            for i in range(shards)])
+        root.write_text(journal_name(chunk), j.to_json())
+
+    put(0, 1)
+    put(1, 1)
+    keeper = ManifestKeeper(store, 3)
+    assert keeper.poll(changed_only=True) and keeper.done_keys() == 2
+    reads: list[str] = []
+    real = type(root).read_text
+
+    def counting(self: object, rel: str) -> str:
+        reads.append(rel)
+        return real(self, rel)  # type: ignore[arg-type]
+
+    monkeypatch.setattr(type(root), "read_text", counting)
+    assert not keeper.poll(changed_only=True) and reads == []  # nothing moved: nothing read
+    put(1, 3)
+    assert keeper.poll(changed_only=True) and reads == [journal_name(1)]
+    manifest = keeper.write()
+    assert manifest is not None and manifest.num_samples == 4
+    assert read_manifest(store).num_samples == 4
