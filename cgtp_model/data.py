@@ -320,9 +320,7 @@ def collate_arrays(arrays: dict[str, np.ndarray], dims: StoreDims) -> PairBatch:
 
 
 def _collate(arrays: dict[str, np.ndarray], dims: StoreDims) -> PairBatch:
-    junction = arrays["is_junction"]
-    if junction.dtype == object:  # nullable bool column with nulls
-        junction = np.array([bool(v) if v is not None else False for v in junction], dtype=bool)
+    junction = _junction(arrays)
     return PairBatch(
         a=_agent_tensors(arrays, AGENT_COLUMNS[0], dims),
         b=_agent_tensors(arrays, AGENT_COLUMNS[1], dims),
@@ -330,6 +328,59 @@ def _collate(arrays: dict[str, np.ndarray], dims: StoreDims) -> PairBatch:
         is_junction=torch.from_numpy(np.ascontiguousarray(junction, dtype=bool)),
         sample_id=[str(s) for s in arrays["sample_id"]],
     )
+
+
+_NP_DTYPES: Final = {torch.float32: np.float32, torch.float64: np.float64, torch.bool: np.bool_,
+                     torch.int64: np.int64}
+_DIRECT_FIELDS: Final = (
+    "agent_vectors", "agent_vectors_valid", "goal_xy", "goal_valid", "goal_lane_segment_id", "history_xy",
+    "history_valid", "future_xy", "future_valid", "velocity_xy", "world_to_agent", "box_length_width",
+    "goal_target_index", "goal_target_offset", "lane_fallback",
+)
+"""Agent fields copied from the decoded columns of the same name (the lane vectors are computed)."""
+
+
+def _junction(arrays: dict[str, np.ndarray]) -> np.ndarray:
+    junction = arrays["is_junction"]
+    if junction.dtype == object:  # nullable bool column with nulls
+        junction = np.array([bool(v) if v is not None else False for v in junction], dtype=bool)
+    return junction
+
+
+def collate_into(arrays: dict[str, np.ndarray], index: np.ndarray | slice, dims: StoreDims, layout: BatchLayout,
+                 out: np.ndarray) -> list[str]:
+    """Gather rows ``index`` of decoded ``arrays`` straight into the uint8 buffer ``out`` laid out by ``layout``.
+
+    The same tensors as ``collate_arrays(_take(arrays, index), dims)`` packed by :func:`pack_into`, with one
+    copy instead of two (a worker's gather lands in its shared-memory slot). Returns the sample ids.
+    """
+    places = {(p.side, p.name): p for p in layout.places}
+
+    def dst(side: str, name: str) -> np.ndarray:
+        p = places[(side, name)]
+        return out[p.offset : p.offset + p.nbytes].view(_NP_DTYPES[p.dtype]).reshape(p.shape)
+
+    def gather(src: np.ndarray, target: np.ndarray) -> None:
+        if isinstance(index, slice):
+            target[...] = src[index]
+        elif src.dtype == target.dtype and src.flags.c_contiguous:
+            np.take(src, index, axis=0, out=target, mode="clip")
+        else:
+            target[...] = src[index]
+
+    for side, agent in zip(("a", "b"), AGENT_COLUMNS, strict=True):
+        for name in _DIRECT_FIELDS:
+            key = f"{agent}.{name}"
+            if key in arrays:
+                gather(arrays[key], dst(side, name))
+        goal_xy, goal_valid = dst(side, "goal_xy"), dst(side, "goal_valid")
+        lanes, lanes_valid = lane_vectors_from_goals(goal_xy, goal_valid, arrays[f"{agent}.goal_lane_flags"][index],
+                                                     dims)
+        dst(side, "lane_vectors")[...] = lanes
+        dst(side, "lane_vectors_valid")[...] = lanes_valid
+    gather(np.ascontiguousarray(arrays["has_future"], dtype=bool), dst("", "has_future"))
+    gather(_junction(arrays), dst("", "is_junction"))
+    return [str(s) for s in arrays["sample_id"][index]]
 
 
 # --------------------------------------------------------------------------- one buffer per batch
@@ -505,18 +556,18 @@ class SharedSlots:
         return layout
 
     # ----------------------------------------------------------------------------- worker side
-    def put(self, worker: int, batch: PairBatch) -> SlotBatch | None:
-        """Pack ``batch`` into a free slot of ``worker``'s ring; None when none is free."""
+    def put_rows(self, worker: int, arrays: dict[str, np.ndarray], index: np.ndarray | slice) -> SlotBatch | None:
+        """Collate rows ``index`` of ``arrays`` into a free slot of ``worker``'s ring; None when none is free."""
+        rows = len(range(*index.indices(_rows(arrays)))) if isinstance(index, slice) else len(index)
         for step in range(self.per_worker):
             k = (self._cursor[worker] + step) % self.per_worker
             slot = worker * self.per_worker + k
             if self._state_np[slot] == 0:
-                layout = pack_into(batch, self.buffers[slot])
-                if layout != self.layout(len(batch)):
-                    raise SchemaMismatchError(f"batch layout {layout} differs from the slot layout of the store")
+                layout = self.layout(rows)
+                sample_id = collate_into(arrays, index, self.dims, layout, self.buffers[slot].numpy())
                 self._state_np[slot] = 1
                 self._cursor[worker] = (k + 1) % self.per_worker
-                return SlotBatch(self.token, slot, len(batch), batch.sample_id)
+                return SlotBatch(self.token, slot, rows, sample_id)
         return None
 
     # ----------------------------------------------------------------------------- main side
@@ -666,12 +717,15 @@ class StoreDataset(IterableDataset[PairBatch]):
         rng = np.random.default_rng([self.seed, self.epoch, consumer, 0xB0FF])
         read_ahead = self.read_ahead if self.read_ahead is not None else worker is not None
         slots = self._slots if worker is not None else None
-        for batch in self._batches(units, rng, read_ahead):
+        for rows, index in self._row_batches(units, rng, read_ahead):
             if worker is None:
-                yield batch
+                yield collate_arrays(_take(rows, index), self.dims)
                 continue
-            in_slot = slots.put(worker.id, batch) if slots is not None else None
-            yield in_slot if in_slot is not None else pack_batch(batch)  # type: ignore[misc]
+            in_slot = slots.put_rows(worker.id, rows, index) if slots is not None else None
+            if in_slot is not None:
+                yield in_slot  # type: ignore[misc]  # StoreLoader turns it into the PairBatch
+            else:
+                yield pack_batch(collate_arrays(_take(rows, index), self.dims))
 
     def _read(self, units: list[tuple[str, int, int]], read_ahead: bool) -> Iterator[dict[str, np.ndarray]]:
         """Decoded units in order; with ``read_ahead`` the next one is read in a thread meanwhile."""
@@ -690,32 +744,49 @@ class StoreDataset(IterableDataset[PairBatch]):
         finally:
             pool.shutdown(wait=True, cancel_futures=True)
 
-    def _batches(self, units: list[tuple[str, int, int]], rng: np.random.Generator,
-                 read_ahead: bool = False) -> Iterator[PairBatch]:
+    def _row_batches(self, units: list[tuple[str, int, int]], rng: np.random.Generator,
+                     read_ahead: bool = False) -> Iterator[tuple[dict[str, np.ndarray], np.ndarray | slice]]:
+        """(pooled rows, the rows of one batch) for every batch: the batch is ``_take(rows, index)``.
+
+        Pools are permuted through their index, so a batch is gathered once, where it is needed
+        (a fresh array in-process, a worker's shared-memory slot otherwise).
+        """
         pool: list[dict[str, np.ndarray]] = []
         pooled = 0
+
+        def order(n: int) -> np.ndarray | None:
+            return rng.permutation(n) if self.shuffle else None
+
+        def pick(perm: np.ndarray | None, start: int, stop: int) -> np.ndarray | slice:
+            return slice(start, stop) if perm is None else perm[start:stop]
+
         for arrays in self._read(units, read_ahead):
             pool.append(arrays)
             pooled += _rows(arrays)
             if pooled >= max(self.shuffle_buffer, self.batch_size):
                 rows = _concat(pool)
-                if self.shuffle:
-                    rows = _take(rows, rng.permutation(_rows(rows)))
-                n_full = (_rows(rows) // self.batch_size) * self.batch_size
+                n = _rows(rows)
+                perm = order(n)
+                n_full = (n // self.batch_size) * self.batch_size
                 for start in range(0, n_full, self.batch_size):
-                    yield collate_arrays(_take(rows, slice(start, start + self.batch_size)), self.dims)
-                rest = _take(rows, slice(n_full, None))
+                    yield rows, pick(perm, start, start + self.batch_size)
+                rest = _take(rows, pick(perm, n_full, n))
                 pool = [rest] if _rows(rest) else []
                 pooled = _rows(rest)
         if pooled:
             rows = _concat(pool)
-            if self.shuffle:
-                rows = _take(rows, rng.permutation(_rows(rows)))
-            for start in range(0, _rows(rows), self.batch_size):
-                chunk = _take(rows, slice(start, start + self.batch_size))
-                if self.drop_last and _rows(chunk) < self.batch_size:
+            n = _rows(rows)
+            perm = order(n)
+            for start in range(0, n, self.batch_size):
+                if self.drop_last and min(start + self.batch_size, n) - start < self.batch_size:
                     break
-                yield collate_arrays(chunk, self.dims)
+                yield rows, pick(perm, start, min(start + self.batch_size, n))
+
+    def _batches(self, units: list[tuple[str, int, int]], rng: np.random.Generator,
+                 read_ahead: bool = False) -> Iterator[PairBatch]:
+        """Collated batches, in this process (see :meth:`_row_batches`)."""
+        for rows, index in self._row_batches(units, rng, read_ahead):
+            yield collate_arrays(_take(rows, index), self.dims)
 
 
 def _dist_position() -> tuple[int, int]:

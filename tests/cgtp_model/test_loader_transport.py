@@ -69,9 +69,9 @@ def test_one_buffer_batch_round_trip_and_stale_buffer(tiny_store: Path) -> None:
 
 
 @pytest.mark.integration
-@pytest.mark.parametrize("workers", [1, 2])
-def test_worker_batches_equal_in_process_batches(tiny_store: Path, workers: int) -> None:
-    ds = StoreDataset(tiny_store, batch_size=4, shuffle=True, shuffle_buffer=8, seed=2)
+@pytest.mark.parametrize(("workers", "lane_ids"), [(1, True), (2, False)])
+def test_worker_batches_equal_in_process_batches(tiny_store: Path, workers: int, lane_ids: bool) -> None:
+    ds = StoreDataset(tiny_store, batch_size=5, shuffle=True, shuffle_buffer=8, seed=2, lane_ids=lane_ids)
     ds.set_epoch(1)
     expected = _by_id(list(make_loader(ds, num_workers=0)))
     loader = make_loader(ds, num_workers=workers)
