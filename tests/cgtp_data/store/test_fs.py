@@ -321,3 +321,24 @@ def test_manifest_keeper_rereads_only_changed_journals(tmp_path: Path, mem_url: 
     manifest = keeper.write()
     assert manifest is not None and manifest.num_samples == 4
     assert read_manifest(store).num_samples == 4
+
+
+@pytest.mark.unit
+def test_cli_refuses_uninstalled_schemes_and_a_lone_scheduler(tmp_path: Path, capsys: pytest.CaptureFixture[str],
+                                                              monkeypatch: pytest.MonkeyPatch) -> None:
+    import fsspec
+
+    from cgtp_data.cli.preprocess import main
+
+    real = fsspec.get_filesystem_class
+    monkeypatch.setattr(fsspec, "get_filesystem_class",
+                        lambda p: (_ for _ in ()).throw(ImportError("no gcsfs")) if p == "gs" else real(p))
+    monkeypatch.chdir(tmp_path)
+    with pytest.raises(SystemExit) as exit_info:
+        main(["--dataset", "argoverse", "--out", "gs://bucket/st", "--no-progress"])
+    assert exit_info.value.code == 2
+    assert "gs://bucket/st: no filesystem for gs:// URLs is installed; pip install gcsfs" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as exit_info:
+        main(["--dataset", "argoverse", "--out", str(tmp_path / "st"), "--scheduler", "tcp://127.0.0.1:1"])
+    assert exit_info.value.code == 2 and "--scheduler needs --executor dask" in capsys.readouterr().err
+    assert list(tmp_path.iterdir()) == []  # nothing written, no folder named "gs:"
