@@ -98,10 +98,10 @@ class TrainRequest:
         overwrite: delete the run files of a folder that holds another run (see :func:`prepare_run_dir`).
     """
 
-    shards: Path
+    shards: Path | str
     out_dir: Path
     config: RunConfig = field(default_factory=RunConfig)
-    val_shards: Path | None = None
+    val_shards: Path | str | None = None
     device: str = "cpu"
     resume: bool = False
     max_steps: int | None = None
@@ -388,7 +388,7 @@ def _tensorboard(out_dir: Path, purge_step: int | None = None) -> Any:
     return SummaryWriter(str(out_dir / TENSORBOARD_DIR), purge_step=purge_step)
 
 
-def validate(model: TrainableModel, store: Path, config: RunConfig, device: torch.device,
+def validate(model: TrainableModel, store: Path | str, config: RunConfig, device: torch.device,
              limit_units: int | None = None, progress: bool = False) -> dict[str, float]:
     """Validation losses (teacher-forced) and, from real inference, joint metrics at K = 25 (``val_minADE``,
     ``val_minFDE``, ``val_MR``) and at K = 6 after NMS (``val_minADE6``, ...) on ``store``."""
@@ -596,9 +596,10 @@ def _train(request: TrainRequest, stop: StopSignals) -> TrainSummary:
     steps_this_run = 0
     stopped = False
     model.train()
+    # One loader for the whole run: its workers (and their shared-memory slots) persist across epochs.
+    loader = make_loader(dataset, tc.num_workers, device=device, persistent_workers=tc.num_workers > 0)
     while epoch < tc.epochs and not stopped:
         dataset.set_epoch(epoch)
-        loader = make_loader(dataset, tc.num_workers, pin_memory=device.type == "cuda")
         meter = _Meter()
         if resumed_meter is not None and step_in_epoch > 0:
             meter.sums.update(resumed_meter[0])

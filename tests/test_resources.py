@@ -87,4 +87,4 @@ def test_a_built_wheel_carries_the_resources_and_runs_from_elsewhere(tmp_path: P
     assert run.returncode == 0, run.stderr
     config_path, model_name, schema_source = run.stdout.splitlines()
     assert Path(config_path).is_relative_to(site) and model_name == "cgtp"
-    assert schema_source.startswith(str(site)) and schema_source.endswith("sample_v1_argoverse.json")
+    assert schema_source.startswith(str(site)) and schema_source.endswith("sample_v2_argoverse.json")

@@ -60,6 +60,16 @@ def _non_negative(text: str) -> int:
     return value
 
 
+def _store(text: str) -> Path | str:
+    """A store directory, or a URL (``s3://bucket/st``) read through fsspec."""
+    from cgtp_data.store.fs import parse_location
+
+    try:
+        return parse_location(text)
+    except CgtpError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from exc
+
+
 def default_config_path(model_name: str | None) -> Path:
     """``pipelines/train_<model>.toml`` of ``--model`` (``-`` read as ``_``), else ``pipelines/train_cgtp.toml``."""
     if model_name is not None:
@@ -81,9 +91,10 @@ def build_parser() -> argparse.ArgumentParser:
         epilog="Exit codes: 0 ok, 2 bad usage (incl. a store whose dims do not fit, a folder holding another "
                "run), 130/143 stopped by SIGINT/SIGTERM after saving a resumable checkpoint.",
         allow_abbrev=False, formatter_class=HelpFormatter)
-    p.add_argument("--shards", type=Path, default=None, metavar="STORE",
-                   help="training store (directory with manifest.json); default: the built-in sample's store")
-    p.add_argument("--val-shards", type=Path, default=None, metavar="STORE",
+    p.add_argument("--shards", type=_store, default=None, metavar="STORE",
+                   help="training store (directory with manifest.json, or a URL such as s3://bucket/store); "
+                        "default: the built-in sample's store")
+    p.add_argument("--val-shards", type=_store, default=None, metavar="STORE",
                    help="validation store (checked against the training store's dims at start-up); adds val "
                         "losses and joint minADE/minFDE/MR per epoch, and best.pt; default: none")
     p.add_argument("--config", type=Path, default=None,

@@ -42,7 +42,7 @@ def _scene(i: int) -> Scene:
 @pytest.mark.unit
 @pytest.mark.parametrize("goes", [False, True], ids=["b-does-not-go", "b-goes"])
 def test_mode_endpoints_go_into_each_agents_own_frame(goes: bool) -> None:
-    sample = build_sample(_labelled(_scene(3), goes=goes, p=0.25), F)
+    sample = build_sample(_labelled(_scene(1), goes=goes, p=0.25), F)  # A and B end 6.5 m apart
     assert sample.latent_decision is goes and sample.decision_probability == 0.25
     assert sample.joint_mode == ("b-cuts-in" if goes else "b-keeps-lane")
     ends = sample.mode_endpoint_xy
