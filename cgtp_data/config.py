@@ -116,6 +116,52 @@ class StoreConfig:
             raise ConfigError("[store] rows_per_row_group must not exceed rows_per_shard")
 
 
+PAIR_TYPE_NAMES: Final = ("vehicle", "pedestrian", "cyclist", "other")
+"""The object types a pair filter may name (``cgtp_data.scene.ObjectType`` values)."""
+
+
+@dataclass(frozen=True)
+class PairConfig:
+    """Which pairs a store keeps, and how Waymo orders them (``[pairs]``; all of it is hashed).
+
+    Attributes:
+        types: keep a scene only when both A's and B's object types are in this list (``vehicle``,
+            ``pedestrian``, ``cyclist``, ``other``); empty: every type. A scene left out is counted as
+            ``filtered`` in the run summary and the manifest, not as an error.
+        relation_oracle: Waymo only. False (default): the future-based influencer rule orders only
+            *training* pairs; validation and test pairs are ordered from the observed window. True:
+            validation pairs are ordered by the future too, an oracle that tells the model which agent
+            is predicted marginally; never for reported metrics.
+    """
+
+    types: tuple[str, ...] = ()
+    relation_oracle: bool = False
+
+    def validate(self) -> None:
+        unknown = sorted(set(self.types) - set(PAIR_TYPE_NAMES))
+        if unknown:
+            raise ConfigError(f"[pairs] types: unknown object type(s) {unknown}; known: {list(PAIR_TYPE_NAMES)}")
+
+    def keeps(self, type_a: str, type_b: str) -> bool:
+        """True when a pair of these object types (``ObjectType`` values) passes the filter."""
+        return not self.types or (type_a in self.types and type_b in self.types)
+
+
+def parse_pair_types(text: str) -> tuple[str, ...]:
+    """``--pair-types`` text (``vehicle,cyclist``; ``all``: no filter) to ``PairConfig.types``.
+
+    Raises:
+        ConfigError: an unknown type name.
+    """
+    names = tuple(dict.fromkeys(t.strip().lower() for t in text.split(",") if t.strip()))
+    if names in ((), ("all",)):
+        return ()
+    unknown = [n for n in names if n not in PAIR_TYPE_NAMES]
+    if unknown:
+        raise ConfigError(f"--pair-types: unknown object type(s) {unknown}; known: {list(PAIR_TYPE_NAMES)} or 'all'")
+    return names
+
+
 @dataclass(frozen=True)
 class PreprocessConfig:
     """The whole preprocessing config of one dataset: ``pipelines/<dataset>.toml``."""
@@ -124,12 +170,14 @@ class PreprocessConfig:
     split: str = "train"
     features: FeatureConfig = field(default_factory=FeatureConfig)
     store: StoreConfig = field(default_factory=StoreConfig)
+    pairs: PairConfig = field(default_factory=PairConfig)
 
     def validate(self) -> None:
         if self.split not in ("train", "val", "test"):
             raise ConfigError(f"split must be train, val or test, got {self.split!r}")
         self.features.validate()
         self.store.validate()
+        self.pairs.validate()
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
@@ -159,10 +207,11 @@ def preprocess_config_from_dict(data: dict[str, Any], source: str = "<dict>") ->
     top = dict(data)
     features = _build(FeatureConfig, top.pop("features", {}), "features", source)
     store = _build(StoreConfig, top.pop("store", {}), "store", source)
+    pairs = _build(PairConfig, top.pop("pairs", {}), "pairs", source)
     if "dataset" not in top:
         raise ConfigError(f"{source}: missing top-level key 'dataset'")
     cfg = _build(PreprocessConfig, top, "top level", source)
-    cfg = dataclasses.replace(cfg, features=features, store=store)
+    cfg = dataclasses.replace(cfg, features=features, store=store, pairs=pairs)
     cfg.validate()
     return cfg
 

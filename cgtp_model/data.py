@@ -27,6 +27,7 @@ from typing import Final
 
 import numpy as np
 import pyarrow as pa
+import pyarrow.compute as pc
 import pyarrow.parquet as pq
 import torch
 from torch.utils.data import IterableDataset, get_worker_info
@@ -225,6 +226,38 @@ def read_unit(path: str, row_group: int, lane_ids: bool = True) -> dict[str, np.
     return decode_batch(table)
 
 
+def pair_type_rows(info: StoreInfo, pair_types: Sequence[str]) -> tuple[StoreInfo, dict[tuple[str, int], np.ndarray]]:
+    """Restrict a store to the pairs whose two agents' object types are both in ``pair_types``.
+
+    Reads only the nested ``agent_a.object_type`` / ``agent_b.object_type`` columns of every row group
+    (dictionary-encoded strings, a few bytes per row), never the rest of the rows.
+
+    Returns:
+        The store with its units' row counts cut to the kept rows (units with none dropped), and for each
+        kept unit ``(path, row_group)`` the (n,) int64 row indices to take from it, in store order.
+
+    Raises:
+        StoreError: no row of the store passes the filter.
+    """
+    wanted = pa.array(sorted(set(pair_types)), type=pa.string())
+    units: list[tuple[str, int, int]] = []
+    keep: dict[tuple[str, int], np.ndarray] = {}
+    columns = [f"{agent}.object_type" for agent in AGENT_COLUMNS]
+    for path, row_group, _ in info.units:
+        table = pq.ParquetFile(path).read_row_group(row_group, columns=columns)
+        ok = np.ones(table.num_rows, dtype=bool)
+        for agent in AGENT_COLUMNS:
+            types = table.column(agent).combine_chunks().field("object_type").cast(pa.string())
+            ok &= np.asarray(pc.is_in(types, value_set=wanted).fill_null(False), dtype=bool)
+        rows = np.flatnonzero(ok)
+        if rows.size:
+            units.append((path, row_group, int(rows.size)))
+            keep[(path, row_group)] = rows
+    if not units:
+        raise StoreError(f"{info.root}: no sample has both agents of the types {sorted(set(pair_types))}")
+    return StoreInfo(root=info.root, manifest=info.manifest, units=tuple(units)), keep
+
+
 def _agent_tensors(arrays: dict[str, np.ndarray], agent: str, dims: StoreDims) -> AgentBatch:
     def get(name: str) -> np.ndarray:
         return arrays[f"{agent}.{name}"]
@@ -340,6 +373,8 @@ class StoreDataset(IterableDataset[PairBatch]):
         rank, world_size: distributed position; ``None`` reads ``torch.distributed`` if initialised.
         limit: read at most this many units (row groups) per epoch, over all consumers (smoke runs).
         lane_ids: also read the goal lane-segment ids (needed by the CR metric, not by training).
+        pair_types: keep only the samples whose two agents are of these object types (``vehicle``,
+            ``pedestrian``, ``cyclist``, ``other``); None: all. See :func:`pair_type_rows`.
     """
 
     def __init__(
@@ -354,11 +389,15 @@ class StoreDataset(IterableDataset[PairBatch]):
         world_size: int | None = None,
         limit: int | None = None,
         lane_ids: bool = True,
+        pair_types: Sequence[str] | None = None,
     ) -> None:
         super().__init__()
         if batch_size < 1:
             raise ValueError(f"batch_size must be >= 1, got {batch_size}")
         self.info = open_store(store)
+        self._keep_rows: dict[tuple[str, int], np.ndarray] | None = None
+        if pair_types:
+            self.info, self._keep_rows = pair_type_rows(self.info, pair_types)
         self.batch_size = batch_size
         self.shuffle = shuffle
         self.shuffle_buffer = shuffle_buffer
@@ -413,6 +452,8 @@ class StoreDataset(IterableDataset[PairBatch]):
         pooled = 0
         for path, row_group, _ in units:
             arrays = read_unit(path, row_group, self.lane_ids)
+            if self._keep_rows is not None:
+                arrays = _take(arrays, self._keep_rows[(path, row_group)])
             pool.append(arrays)
             pooled += _rows(arrays)
             if pooled >= max(self.shuffle_buffer, self.batch_size):

@@ -386,6 +386,36 @@ def run_inference(predictor: Predictor, store: Path | str, config: InferConfig, 
     return acc
 
 
+def pair_type_names(store: Path | str, sample_ids: list[str]) -> list[str]:
+    """``"<A's type>-<B's type>"`` (e.g. ``vehicle-pedestrian``) of each sample id, read from the store's
+    ``sample_id`` and nested ``agent_a.object_type`` / ``agent_b.object_type`` columns only."""
+    from cgtp_data.store.manifest import read_manifest
+
+    root = Path(store)
+    names: dict[str, str] = {}
+    columns = ["sample_id", "agent_a.object_type", "agent_b.object_type"]
+    for entry in read_manifest(root).shards:
+        pf = pq.ParquetFile(root / entry.path)
+        for row_group in range(pf.num_row_groups):
+            table = pf.read_row_group(row_group, columns=columns)
+            type_a, type_b = (table.column(agent).combine_chunks().field("object_type").cast(pa.string()).to_pylist()
+                              for agent in ("agent_a", "agent_b"))
+            names.update((sid, f"{a}-{b}") for sid, a, b in zip(table.column("sample_id").to_pylist(), type_a, type_b,
+                                                                 strict=True))
+    return [names[i] for i in sample_ids]
+
+
+def metrics_by_pair_type(arrays: dict[str, np.ndarray], pair_types: list[str],
+                         dataset: str | None = None) -> dict[str, dict[str, Any]]:
+    """:func:`compute_metrics` of each pair-type combination (``"vehicle-vehicle"``, A's type first), sorted."""
+    names = np.asarray(pair_types)
+    out: dict[str, dict[str, Any]] = {}
+    for name in sorted(set(pair_types)):
+        rows = names == name
+        out[name] = compute_metrics({k: v[rows] for k, v in arrays.items()}, dataset=dataset)
+    return out
+
+
 def evaluate(predictor: Predictor, store: Path | str, config: InferConfig, device: torch.device,
              out_dir: Path | None, extra: dict[str, Any] | None = None, progress: bool = True) -> EvalSummary:
     """Predict a store, compute metrics, write ``predictions.parquet`` and ``metrics.json`` into ``out_dir``."""
@@ -396,6 +426,7 @@ def evaluate(predictor: Predictor, store: Path | str, config: InferConfig, devic
     elapsed = time.perf_counter() - start
     arrays = acc.arrays()
     metrics = compute_metrics(arrays, dataset=acc.dataset)
+    metrics["by_pair_type"] = metrics_by_pair_type(arrays, pair_type_names(store, acc.sample_ids), acc.dataset)
     metrics.update(extra or {})
     metrics["store"] = str(store)
     metrics["nms_threshold_m"] = config.nms_threshold_m

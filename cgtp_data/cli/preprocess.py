@@ -13,7 +13,7 @@ import sys
 from pathlib import Path
 
 from cgtp_data.cli._common import EXIT_FAILURES, EXIT_OK, EXIT_USAGE, setup_logging
-from cgtp_data.config import default_config_path, load_preprocess_config, with_overrides
+from cgtp_data.config import default_config_path, load_preprocess_config, parse_pair_types, with_overrides
 from cgtp_data.errors import CgtpError
 from cgtp_data.pipeline import PreprocessRequest, resolve_input_dirs, run_preprocess
 from cgtp_data.scene import DatasetName
@@ -73,6 +73,10 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--no-map", action="store_true",
                         help="ignore maps: every agent gets the straight virtual lane (flagged lane_fallback); "
                              "default: use maps")
+    parser.add_argument("--pair-types", default=None, metavar="TYPES",
+                        help="keep only pairs whose two agents are of these object types, a comma list of vehicle, "
+                             "pedestrian, cyclist, other, or 'all'; left-out pairs are counted as 'filtered', not "
+                             "errors; default: the config's [pairs] types (waymo: vehicle; others: all)")
     parser.add_argument("--max-failures", type=_non_negative_int, default=None,
                         help="exit 1 when the store's error table has more rows than this; default: any number "
                              "is tolerated")
@@ -95,6 +99,9 @@ def main(argv: list[str] | None = None) -> int:
             cfg.validate()
         if args.no_map:
             cfg = with_overrides(cfg, use_map=False)
+        if args.pair_types is not None:
+            pairs = dataclasses.replace(cfg.pairs, types=parse_pair_types(args.pair_types))
+            cfg = dataclasses.replace(cfg, pairs=pairs)
         raw_dir, map_dir = resolve_input_dirs(DatasetName(args.dataset), args.raw_dir, args.map_dir)
         summary = run_preprocess(
             PreprocessRequest(

@@ -50,6 +50,9 @@ class AdapterOptions:
         t_obs, t_fut: the time windows of the config.
         min_history_points: observed points A and B need (besides being valid at step
             ``t_obs - 1``); ``FeatureConfig.min_history_points``. Adapters reject a scene below it.
+        relation_oracle: Waymo only (``PairConfig.relation_oracle``): order validation pairs by the
+            future-based influencer rule too. Off by default: only training pairs may be ordered by the
+            future; validation and test pairs are ordered from the observed window.
     """
 
     raw_dir: Path
@@ -59,6 +62,7 @@ class AdapterOptions:
     t_obs: int
     t_fut: int
     min_history_points: int = 2
+    relation_oracle: bool = False
 
 
 class DatasetAdapter(ABC):

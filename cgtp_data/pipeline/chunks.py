@@ -18,7 +18,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Final
 
-from cgtp_data.config import FeatureConfig, PreprocessConfig
+from cgtp_data.config import FeatureConfig, PairConfig, PreprocessConfig
 from cgtp_data.datasets.base import AdapterOptions, DatasetAdapter, SceneSource
 from cgtp_data.errors import (
     CgtpError,
@@ -85,10 +85,30 @@ def _load_stage(exc: CgtpError) -> Stage:
     return Stage.READ
 
 
+@dataclass(frozen=True)
+class FilteredPair:
+    """A scene whose pair the ``[pairs] types`` filter leaves out: counted, neither a sample nor an error.
+
+    Attributes:
+        source_key: the source. type_a / type_b: the pair's object types (``ObjectType`` values).
+    """
+
+    source_key: str
+    type_a: str
+    type_b: str
+
+
 def process_source(
-    adapter: DatasetAdapter, source: SceneSource, features: FeatureConfig, featurize: Featurize
-) -> Sample | ErrorRecord:
+    adapter: DatasetAdapter,
+    source: SceneSource,
+    features: FeatureConfig,
+    featurize: Featurize,
+    pairs: PairConfig | None = None,
+) -> Sample | ErrorRecord | FilteredPair:
     """One scene source to one sample, or to the error record saying why not. Never raises for bad data.
+
+    With ``pairs``, a scene whose pair's object types the filter does not keep becomes a
+    :class:`FilteredPair` right after loading (its features are not computed).
 
     Known failures (the ``cgtp_data.errors`` classes) are recorded with their stage. Any other
     exception is a bug in an adapter or the features: it is recorded too (stage of the step that
@@ -104,6 +124,10 @@ def process_source(
     except Exception as exc:  # noqa: BLE001 - recorded in the error table, with the traceback logged
         logger.warning("unexpected error reading %s:\n%s", source.key, traceback.format_exc())
         return _failure(source, Stage.READ, exc)
+    if pairs is not None and pairs.types:
+        type_a, type_b = scene.track_a.object_type.value, scene.track_b.object_type.value
+        if not pairs.keeps(type_a, type_b):
+            return FilteredPair(source.key, type_a, type_b)
     try:
         return featurize(scene, features)
     except CgtpError as exc:
@@ -177,6 +201,7 @@ class ChunkResult:
         chunk: index. skipped: sources already done by an earlier run. processed: sources handled now.
         samples / errors: rows written now. failures: this run's errors by category.
         elapsed_s: wall time of the task. pid: worker process. peak_rss_bytes: that worker's peak RSS so far.
+        filtered: sources left out now by the ``[pairs] types`` filter.
     """
 
     chunk: int
@@ -188,6 +213,7 @@ class ChunkResult:
     elapsed_s: float
     pid: int
     peak_rss_bytes: int
+    filtered: int = 0
 
 
 _WORKER_ADAPTER: dict[tuple[str, AdapterOptions], DatasetAdapter] = {}
@@ -251,6 +277,7 @@ class _ChunkRun:
         self.run_failures: Counter[str] = Counter()
         self.run_samples = 0
         self.run_errors = 0
+        self.run_filtered = 0
         self._last_live = 0.0
 
     def commit(self, entry: ShardEntry | None, errors: ErrorTableWriter, complete: bool) -> None:
@@ -272,6 +299,11 @@ class _ChunkRun:
         self.run_errors += 1
         self.run_failures[category] += 1
         self.journal.failures[category] = self.journal.failures.get(category, 0) + 1
+
+    def record_filtered(self) -> None:
+        """Count a filtered pair; the journal's count is persisted with the source's key at the next commit."""
+        self.run_filtered += 1
+        self.journal.filtered += 1
 
     def publish_live(self, count: int, force: bool = False) -> None:
         now = time.monotonic()
@@ -339,10 +371,12 @@ def run_chunk(task: ChunkTask) -> ChunkResult:
     processed = 0
     with writer:
         for source in todo:
-            result = process_source(adapter, source, task.config.features, featurize)
+            result = process_source(adapter, source, task.config.features, featurize, task.config.pairs)
             processed += 1
             run.uncommitted_keys.append(source.key)
-            if isinstance(result, ErrorRecord):
+            if isinstance(result, FilteredPair):
+                run.record_filtered()
+            elif isinstance(result, ErrorRecord):
                 run.record_error(errors, result)
             else:
                 buffer.append(result)
@@ -369,4 +403,5 @@ def run_chunk(task: ChunkTask) -> ChunkResult:
         elapsed_s=time.perf_counter() - start,
         pid=os.getpid(),
         peak_rss_bytes=_peak_rss_bytes(),
+        filtered=run.run_filtered,
     )

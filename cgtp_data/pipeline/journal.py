@@ -101,6 +101,7 @@ class Journal:
         num_sources: sources in the chunk. done_keys: sources whose rows are in committed files.
         shards / error_shards: committed files of this chunk, in sequence order.
         failures: error counts by :func:`failure_category`. complete: every source is done.
+        filtered: sources among ``done_keys`` left out by the ``[pairs] types`` filter (no row anywhere).
     """
 
     chunk: int
@@ -112,6 +113,7 @@ class Journal:
     error_shards: list[ShardEntry] = field(default_factory=list)
     failures: dict[str, int] = field(default_factory=dict)
     complete: bool = False
+    filtered: int = 0
 
     @property
     def num_samples(self) -> int:
@@ -159,6 +161,7 @@ def refresh_manifest(store: Path, complete: bool | None = None) -> Manifest:
         manifest.shards = sorted((s for j in journals for s in j.shards), key=lambda s: s.path)
         manifest.error_shards = sorted((s for j in journals for s in j.error_shards), key=lambda s: s.path)
         manifest.num_errors = sum(j.num_errors for j in journals)
+        manifest.num_filtered = sum(j.filtered for j in journals)
         manifest.updated_utc = _utc_now()
         if complete is not None:
             manifest.complete = complete

@@ -82,6 +82,7 @@ class PreprocessSummary:
         elapsed_s: wall time of this run. scenes_per_s: processed / elapsed. num_workers: -j.
         store_bytes: bytes of sample shards. bytes_per_sample: store_bytes / samples.
         peak_rss_bytes: largest peak RSS seen among workers. complete: every source is done.
+        filtered: store-wide sources whose pair the ``[pairs] types`` filter left out (not errors).
     """
 
     store: Path
@@ -103,6 +104,7 @@ class PreprocessSummary:
     store_bytes: int
     peak_rss_bytes: int
     complete: bool
+    filtered: int = 0
 
     @property
     def scenes_per_s(self) -> float:
@@ -126,6 +128,8 @@ class PreprocessSummary:
             f"  samples     {self.samples} in store ({self.samples_run} written now)",
             f"  failures    {self.errors} in store ({self.errors_run} now)",
         ]
+        if self.filtered:
+            lines.insert(3, f"  filtered    {self.filtered} pairs left out by the [pairs] types filter (not errors)")
         for category, count in sorted(self.failures.items(), key=lambda kv: (-kv[1], kv[0])):
             lines.append(f"    {count:6d}  {category}")
         lines += [
@@ -250,6 +254,7 @@ def run_preprocess(request: PreprocessRequest, executor: Executor | None = None)
         t_obs=cfg.features.t_obs,
         t_fut=cfg.features.t_fut,
         min_history_points=cfg.features.min_history_points,
+        relation_oracle=cfg.pairs.relation_oracle,
     )
     sources = list_sources(cls(options), request.limit)
     with StoreWriterLock(out):
@@ -303,6 +308,7 @@ def _run_locked(request: PreprocessRequest, out: Path, cls: type[DatasetAdapter]
         store_bytes=manifest.num_bytes,
         peak_rss_bytes=max((r.peak_rss_bytes for r in results), default=_peak_rss_bytes()),
         complete=complete,
+        filtered=manifest.num_filtered,
     )
 
 

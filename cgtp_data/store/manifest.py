@@ -57,6 +57,8 @@ class Manifest:
         created_utc / updated_utc: ISO 8601 times.
         num_errors: rows in the error table.
         complete: True once every source was processed.
+        source_count: sources in the run's plan.
+        num_filtered: sources whose pair the ``[pairs] types`` filter left out (neither a sample nor an error).
     """
 
     dataset: str
@@ -74,6 +76,7 @@ class Manifest:
     num_errors: int = 0
     complete: bool = False
     source_count: int = 0
+    num_filtered: int = 0
 
     @property
     def num_samples(self) -> int:

@@ -96,6 +96,8 @@ def main(argv: list[str] | None = None) -> int:
     for key in ("joint", "OR", "CR"):
         if key in m:
             print(f"  {key}: {json.dumps(m[key])}")
+    for combination, sub in m.get("by_pair_type", {}).items():
+        print(f"  {combination} ({sub['num_samples']} samples): joint {json.dumps(sub.get('joint'))}")
     if "waymo" in m:
         w = m["waymo"]
         shown = {k: w[k]["mean"] for k in w if isinstance(w[k], dict) and "mean" in w[k]}

@@ -199,3 +199,35 @@ def test_adapter_built_once_per_worker(tmp_path: Path) -> None:
     assert isinstance(adapter, FakeAdapter) and adapter.maps_built == 1
     assert len(read_manifest(out).shards) == 9  # 3 chunks (64, 64, 2) of 16-row shards: 4 + 4 + 1
     assert pq.ParquetFile(out / read_manifest(out).shards[0].path).metadata.num_row_groups == 2
+
+
+@pytest.mark.integration
+def test_pair_type_filter_counts_filtered_pairs_and_resume_keeps_the_count(tmp_path: Path) -> None:
+    """Pairs of other types are counted as filtered (never errors or samples), in the summary, the manifest
+    and the journals, so that a resumed run reports the same count as one uninterrupted run."""
+    import dataclasses
+
+    from cgtp_data.config import PairConfig
+
+    raw = tmp_path / "raw"
+    peds = {i: "ped" for i in (2, 9, 30, 31, 60, 88)}
+    write_sources(raw, 100, {**peds, 40: "scene"})
+    cfg = dataclasses.replace(small_config(), pairs=PairConfig(types=("vehicle",)))
+    reference = run_preprocess(_request(raw, tmp_path / "ref", config=cfg))
+    assert (reference.samples, reference.errors, reference.filtered) == (93, 1, 6)
+    assert read_manifest(tmp_path / "ref").num_filtered == 6
+    assert "6 pairs left out" in reference.format()
+    ids = _ids(tmp_path / "ref")
+    assert not {f"s{i:05d}" for i in peds} & {i.split("#")[0] for i in ids}
+    # Crash after 45 featurized scenes (the filtered ones are never featurized), then resume.
+    out = tmp_path / "store"
+    with pytest.raises(Crash):
+        run_preprocess(_request(raw, out, config=cfg, featurize=_crashing_featurize(45)))
+    resumed = run_preprocess(_request(raw, out, config=cfg))
+    assert resumed.skipped > 0 and (resumed.samples, resumed.errors, resumed.filtered) == (93, 1, 6)
+    assert FeatureStore(out).content_hash() == FeatureStore(tmp_path / "ref").content_hash()
+    again = run_preprocess(_request(raw, out, config=cfg))
+    assert again.processed == 0 and again.filtered == 6 and read_manifest(out).num_filtered == 6
+    # No filter: the pedestrian pairs are samples.
+    everything = run_preprocess(_request(raw, tmp_path / "all"))
+    assert (everything.samples, everything.errors, everything.filtered) == (99, 1, 0)

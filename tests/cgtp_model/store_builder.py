@@ -9,8 +9,10 @@ without the preprocessing pipeline (``cgtp_model`` may only rely on ``cgtp_data.
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import math
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -183,8 +185,12 @@ def build_store(
     rows_per_shard: int = 64,
     rows_per_row_group: int = 16,
     seed: int = 0,
+    type_b: Callable[[int], str] | None = None,
 ) -> Path:
-    """Write a store of ``num_samples`` samples under ``root`` with the real shard writer; returns ``root``."""
+    """Write a store of ``num_samples`` samples under ``root`` with the real shard writer; returns ``root``.
+
+    ``type_b(i)``: the object type of sample ``i``'s agent B (default: every agent is a vehicle).
+    """
     root = Path(root)
     root.mkdir(parents=True, exist_ok=True)
     rng = np.random.default_rng(seed)
@@ -195,7 +201,11 @@ def build_store(
     with ShardWriter(root, lambda seq: f"{SHARDS_DIR}/train-w0-{seq:05d}.parquet", schema, store_config) as writer:
         for start in range(0, num_samples, rows_per_row_group):
             stop = min(num_samples, start + rows_per_row_group)
-            writer.write_samples([make_sample(i, dims, rng) for i in range(start, stop)])
+            samples = [make_sample(i, dims, rng) for i in range(start, stop)]
+            if type_b is not None:
+                samples = [dataclasses.replace(s, agent_b=dataclasses.replace(s.agent_b, object_type=type_b(i)))
+                           for i, s in zip(range(start, stop), samples, strict=True)]
+            writer.write_samples(samples)
     manifest.shards.extend(writer.entries)
     manifest.complete = True
     manifest.source_count = num_samples

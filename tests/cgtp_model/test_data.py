@@ -127,3 +127,47 @@ def test_packed_batch_equals_the_original(tiny_store: Path) -> None:
     assert torch.equal(packed.has_future, batch.has_future) and packed.sample_id == batch.sample_id
     storages = {getattr(packed.a, f.name).untyped_storage().data_ptr() for f in fields(packed.a)}
     assert len(storages) <= 4
+
+
+@pytest.fixture(scope="module")
+def mixed_store(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """40 samples whose B is a pedestrian when i % 3 == 0, a cyclist when i % 7 == 1, else a vehicle."""
+    from tests.cgtp_model.store_builder import build_store
+
+    def type_b(i: int) -> str:
+        return "pedestrian" if i % 3 == 0 else ("cyclist" if i % 7 == 1 else "vehicle")
+
+    return build_store(tmp_path_factory.mktemp("mixed") / "s", 40, TINY_DIMS, rows_per_shard=16, rows_per_row_group=8,
+                       type_b=type_b)
+
+
+@pytest.mark.unit
+def test_pair_types_keep_only_those_pairs_in_store_order(mixed_store: Path) -> None:
+    everything = _ids(StoreDataset(mixed_store, batch_size=7, shuffle=False))
+    index = {sid: i for i, sid in enumerate(everything)}
+    vehicles = StoreDataset(mixed_store, batch_size=7, shuffle=False, pair_types=["vehicle"])
+    kept = _ids(vehicles)
+    expected = [sid for sid in everything if index[sid] % 3 != 0 and index[sid] % 7 != 1]
+    assert kept == expected and len(kept) == 22
+    assert vehicles.info.num_samples == 22 == sum(u[2] for u in vehicles.epoch_units())
+    with_cyclists = _ids(StoreDataset(mixed_store, batch_size=5, shuffle=True, seed=1,
+                                      pair_types=["vehicle", "cyclist"]))
+    assert sorted(with_cyclists) == sorted(sid for sid in everything if index[sid] % 3 != 0)
+    with pytest.raises(StoreError, match="no sample has both agents"):
+        StoreDataset(mixed_store, batch_size=4, pair_types=["other"])
+
+
+@pytest.mark.unit
+def test_pair_type_rows_read_only_the_type_columns(mixed_store: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    from cgtp_model import data
+
+    asked: list[list[str]] = []
+    real = pq.ParquetFile.read_row_group
+
+    def spy(self: pq.ParquetFile, i: int, columns: list[str] | None = None, **kw: object) -> object:
+        asked.append(list(columns or []))
+        return real(self, i, columns=columns, **kw)  # type: ignore[arg-type]
+
+    monkeypatch.setattr(pq.ParquetFile, "read_row_group", spy)
+    data.pair_type_rows(open_store(mixed_store), ["vehicle"])
+    assert asked and all(cols == ["agent_a.object_type", "agent_b.object_type"] for cols in asked)

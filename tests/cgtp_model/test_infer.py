@@ -82,3 +82,21 @@ def test_evaluate_writes_predictions_and_metrics(tiny_store: Path, tmp_path: Pat
     c, s = np.cos(w2a[2]), np.sin(w2a[2])
     back = (world - w2a[:2]) @ np.array([[c, -s], [s, c]]).T
     assert np.allclose(back, np.array(row["traj_a"]), atol=1e-3)
+
+
+@pytest.mark.unit
+def test_evaluate_reports_each_pair_type_combination(tmp_path: Path) -> None:
+    from tests.cgtp_model.store_builder import build_store
+
+    store = build_store(tmp_path / "mixed", 24, TINY_DIMS, rows_per_shard=16, rows_per_row_group=8,
+                        type_b=lambda i: "pedestrian" if i % 4 == 0 else "vehicle")
+    model = ConstantVelocity(TINY_DIMS.t_fut)
+    summary = evaluate(model, store, InferConfig(num_pairs=6, batch_size=16), torch.device("cpu"), None,
+                       progress=False)
+    by_type = summary.metrics["by_pair_type"]
+    assert sorted(by_type) == ["vehicle-pedestrian", "vehicle-vehicle"]
+    assert by_type["vehicle-pedestrian"]["num_samples"] == 6 and by_type["vehicle-vehicle"]["num_samples"] == 18
+    # The per-combination figures are those of the subsets: weighted, they give the whole store's.
+    whole = summary.metrics["joint"]["minFDE"]
+    parts = (6 * by_type["vehicle-pedestrian"]["joint"]["minFDE"] + 18 * by_type["vehicle-vehicle"]["joint"]["minFDE"])
+    assert parts / 24 == pytest.approx(whole, rel=1e-6)

@@ -200,7 +200,10 @@ def scenario_to_scene(
     grid[~valid] = 0.0
 
     tracks = _make_tracks(tracks_pb, grid, valid, t_obs)
-    agent_a, agent_b, relation, pair_extra = choose_pair(scenario, tracks, t_obs, has_future, where)
+    order_by_future = has_future and (options.split == "train" or options.relation_oracle)
+    agent_a, agent_b, relation, pair_extra = choose_pair(
+        scenario, tracks, t_obs, has_future, where, order_by_future=order_by_future
+    )
     lane_graph = build_lane_graph(scenario, current, scene_id) if options.use_map else None
 
     extra = {
@@ -276,17 +279,34 @@ def _track_id_at(tracks: Sequence[Track], index: int) -> str:
 
 # ---------------------------------------------------------------------------------- pair
 def choose_pair(
-    scenario: Any, tracks: Sequence[Track], t_obs: int, has_future: bool, where: str
+    scenario: Any,
+    tracks: Sequence[Track],
+    t_obs: int,
+    has_future: bool,
+    where: str,
+    order_by_future: bool | None = None,
 ) -> tuple[int, int, str | None, dict[str, str]]:
     """``(agent_a, agent_b, relation, extra)``: indices into ``tracks`` and the relation label.
 
-    With exactly 2 ``objects_of_interest``: A = influencer, B = reactor, relation for the first
-    object of interest. Otherwise A = first of ``tracks_to_predict``, B = the SDC (or, if that
-    is A, the next track to predict) and no relation.
+    With exactly 2 ``objects_of_interest``: A = influencer, B = reactor. The *order* comes from the
+    influencer rule on the futures when ``order_by_future`` (training labels, or the validation
+    oracle), else from the rule on the observed window alone (validation and test by default: the
+    order is a model input there and must not read the future). The *relation label*, stated for the
+    first object of interest, comes from the futures whenever the scene has them (a label, like the
+    future positions; it names no role, so it does not tell which agent is A), else from the observed
+    window. Otherwise A = first of ``tracks_to_predict``, B = the SDC (or, if that is A, the next track
+    to predict) and no relation.
+
+    Args:
+        order_by_future: None: the same as ``has_future`` (the rule of training scenes).
 
     Raises:
         SceneError: an id or index that names no track, or no second agent.
     """
+    if order_by_future is None:
+        order_by_future = has_future
+    if order_by_future and not has_future:
+        raise ValueError("order_by_future needs a scene with a future")
     index_of_id = {int(t.track_id): k for k, t in enumerate(tracks)}
     interest = [int(i) for i in scenario.objects_of_interest]
     if len(interest) == 2 and interest[0] != interest[1]:
@@ -294,16 +314,18 @@ def choose_pair(
         if missing:
             raise SceneError(f"{where}: objects_of_interest id {missing[0]} is not a track id")
         k1, k2 = index_of_id[interest[0]], index_of_id[interest[1]]
-        rel = pair_relation(tracks[k1], tracks[k2], t_obs, has_future)
-        influencer, reactor = (k1, k2) if rel.influencer == 0 else (k2, k1)
+        label = pair_relation(tracks[k1], tracks[k2], t_obs, has_future)
+        order = label if order_by_future == has_future else pair_relation(tracks[k1], tracks[k2], t_obs, False)
+        influencer, reactor = (k1, k2) if order.influencer == 0 else (k2, k1)
         extra = {
             "pair_rule": "objects_of_interest",
             "objects_of_interest": f"{interest[0]},{interest[1]}",
+            "pair_order_window": "future" if order_by_future else "observed",
             "relation_window": "future" if has_future else "observed",
-            "conflict_steps": "" if rel.step_1 is None else f"{rel.step_1},{rel.step_2}",
-            "pair_distance_m": f"{rel.distance_m:.3f}",
+            "conflict_steps": "" if label.step_1 is None else f"{label.step_1},{label.step_2}",
+            "pair_distance_m": f"{label.distance_m:.3f}",
         }
-        return influencer, reactor, rel.relation, extra
+        return influencer, reactor, label.relation, extra
     if len(interest) not in (0, 2):
         logger.debug("%s: %d objects_of_interest; using tracks_to_predict and the SDC", where, len(interest))
     predict = [int(r.track_index) for r in scenario.tracks_to_predict]

@@ -120,7 +120,7 @@ def test_help_documents_every_flag(capsys: pytest.CaptureFixture[str]) -> None:
     assert exc.value.code == 0
     text = capsys.readouterr().out
     for flag in ("--dataset", "--raw-dir", "--map-dir", "--split", "--out", "-j", "--config", "--limit",
-                 "--overwrite", "--no-map", "--max-failures", "--no-progress"):
+                 "--overwrite", "--no-map", "--max-failures", "--no-progress", "--pair-types"):
         assert flag in text
 
 
@@ -148,3 +148,22 @@ def test_builtin_sample_smoke(tmp_path: Path, capsys: pytest.CaptureFixture[str]
         batch = next(store.iter_decoded())
         assert batch["agent_a.goal_xy"].shape[1:] == (1200, 2)
     assert "samples" in capsys.readouterr().out
+
+
+@pytest.mark.integration
+def test_pair_types_flag_overrides_the_config_and_is_hashed(shared_data: Path, tmp_path: Path,
+                                                            capsys: pytest.CaptureFixture[str]) -> None:
+    raw = shared_data / "waymo"
+    base = ["--dataset", "waymo", "--raw-dir", str(raw), "--no-progress"]
+    assert main([*base, "--out", str(tmp_path / "v")]) == 0  # default: vehicle pairs only
+    assert "filtered    2 pairs left out" in capsys.readouterr().out
+    manifest = read_manifest(tmp_path / "v")
+    assert manifest.num_filtered == 2 and manifest.num_samples == 0 and manifest.config["pairs"]["types"] == ["vehicle"]
+    assert main([*base, "--out", str(tmp_path / "all"), "--pair-types", "all"]) == 0
+    everything = read_manifest(tmp_path / "all")
+    assert everything.num_samples == 2 and everything.num_filtered == 0 and everything.config["pairs"]["types"] == []
+    assert everything.config_hash != manifest.config_hash
+    assert main([*base, "--out", str(tmp_path / "vp"), "--pair-types", "pedestrian, vehicle"]) == 0
+    assert read_manifest(tmp_path / "vp").num_samples == 2  # both real pairs are a pedestrian and a vehicle
+    assert main([*base, "--out", str(tmp_path / "x"), "--pair-types", "truck"]) == 2
+    assert "unknown object type(s) ['truck']" in capsys.readouterr().err

@@ -2,8 +2,9 @@
 
 Each source is ``<raw_dir>/<scene_id>.scene`` holding one word and a seed, e.g. ``ok 17``. ``ok``
 makes a valid three-lane highway scene (A in the middle lane, B on its right, a few neighbours with
-dropped detections); the other words raise the error an adapter or the features would raise for
-that defect, so the pipeline's error handling is tested without the real adapters.
+dropped detections), ``ped`` the same with B a pedestrian; the other words raise the error an
+adapter or the features would raise for that defect, so the pipeline's error handling is tested
+without the real adapters.
 """
 
 from __future__ import annotations
@@ -52,8 +53,8 @@ def toy_lane_graph() -> LaneGraph:
 
 
 def make_scene(scene_id: str, seed: int, source_file: str, t_obs: int, t_fut: int, split: str = "train",
-               lane_graph: LaneGraph | None = None) -> Scene:
-    """A valid, deterministic scene from a seed (world frame, metres)."""
+               lane_graph: LaneGraph | None = None, type_b: ObjectType = ObjectType.VEHICLE) -> Scene:
+    """A valid, deterministic scene from a seed (world frame, metres); B (track 1) is of ``type_b``."""
     rng = np.random.default_rng(seed)
     num_steps = t_obs + t_fut
     t = np.arange(num_steps) * 0.1
@@ -68,7 +69,7 @@ def make_scene(scene_id: str, seed: int, source_file: str, t_obs: int, t_fut: in
             valid[rng.random(num_steps) < 0.2] = False  # dropped detections
         xy[~valid] = 0.0
         kind = "AGENT" if k == 0 else ("AV" if k == 1 else "OTHERS")
-        tracks.append(Track(f"t{k:02d}", ObjectType.VEHICLE, xy, valid, dataset_type=kind))
+        tracks.append(Track(f"t{k:02d}", type_b if k == 1 else ObjectType.VEHICLE, xy, valid, dataset_type=kind))
     return Scene(
         dataset=DatasetName.SYNTHETIC,
         split=split,
@@ -120,8 +121,9 @@ class FakeAdapter(DatasetAdapter):
 
             time.sleep(float(os.environ.get("CGTP_FAKE_SLEEP_S", "0.02")))
         graph = self._map() if self.options.use_map else None
+        type_b = ObjectType.PEDESTRIAN if word == "ped" else ObjectType.VEHICLE
         return make_scene(source.path.stem, seed, source.relative, self.options.t_obs, self.options.t_fut,
-                          self.options.split, graph)
+                          self.options.split, graph, type_b)
 
 
 def write_sources(raw_dir: Path, n: int, bad: dict[int, str] | None = None, word: str = "ok") -> list[Path]:

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+import math
 import shutil
 from pathlib import Path
 
@@ -14,6 +16,7 @@ from cgtp_data.datasets.waymo.tfrecord import FOOTER_BYTES, HEADER_BYTES, write_
 from cgtp_data.errors import CgtpError, RawDataError, SceneError
 from cgtp_data.maps.lane_graph import TurnDirection
 from cgtp_data.scene import DatasetName, ObjectType, Scene
+from tests.cgtp_data.datasets.waymo.protos import CURRENT, NUM_STEPS, VEHICLE, ScenarioSpec, load, piecewise_path
 
 INTERACTIVE = "womd_scenario_input.tfrecord"
 ONE_SCENARIO = "motion_data_one_scenario.tfrecord"
@@ -58,7 +61,7 @@ def test_list_sources_one_per_record_sorted(waymo_dir: Path) -> None:
 
 
 @pytest.mark.integration
-def test_interactive_scene_pairs_the_vehicle_and_the_pedestrian(interactive: Scene) -> None:
+def test_interactive_scene_pairs_the_vehicle_and_the_pedestrian(interactive: Scene, waymo_dir: Path) -> None:
     scene = interactive
     assert scene.dataset is DatasetName.WAYMO and scene.scene_id == "ee519cf571686d19"
     assert scene.num_steps == 91 and scene.t_obs == 11 and scene.t_fut == 80 and scene.has_future
@@ -73,6 +76,10 @@ def test_interactive_scene_pairs_the_vehicle_and_the_pedestrian(interactive: Sce
     assert scene.extra["conflict_steps"] == "77,37"
     assert scene.relation == "yield"
     assert scene.track_a.track_id == "2694" and scene.track_a.object_type is ObjectType.PEDESTRIAN
+    # On this validation scene the order comes from the observed window (no conflict there; the pedestrian
+    # is further ahead), and it agrees with the future rule of a training scene.
+    assert scene.extra["pair_order_window"] == "observed" and scene.extra["relation_window"] == "future"
+    assert _load(waymo_dir, INTERACTIVE, split="train").track_a.track_id == "2694"
     # Timestamps: 10 Hz, the current step (proto index 10) is grid index t_obs - 1.
     np.testing.assert_allclose(np.diff(scene.timestamps_s), 0.1, atol=2e-3)
 
@@ -304,9 +311,14 @@ def test_pipeline_records_corrupt_records_in_the_error_table_and_keeps_going(way
     cut.write_bytes((waymo_dir / ONE_SCENARIO).read_bytes()[:-10])
 
     config = load_preprocess_config(default_config_path("waymo"))
+    # The default [pairs] types = ["vehicle"] leaves both real pairs out (vehicle-pedestrian and pedestrian-SDC):
+    # counted as filtered, not as errors.
+    default = pipeline.run_preprocess(pipeline.PreprocessRequest(config=config, raw_dir=raw_dir, out=tmp_path / "v"))
+    assert (default.samples, default.errors, default.filtered) == (0, 2, 2)
+    config = dataclasses.replace(config, pairs=dataclasses.replace(config.pairs, types=()))
     request = pipeline.PreprocessRequest(config=config, raw_dir=raw_dir, out=tmp_path / "store")
     summary = pipeline.run_preprocess(request)
-    assert summary.samples == 2 and summary.errors == 2
+    assert summary.samples == 2 and summary.errors == 2 and summary.filtered == 0
     rows = sorted(
         (row for path in sorted(summary.errors_dir.glob("*.parquet")) for row in pq.read_table(path).to_pylist()),
         key=lambda row: row["source_file"],
@@ -317,3 +329,48 @@ def test_pipeline_records_corrupt_records_in_the_error_table_and_keeps_going(way
     ]
     assert "record 0 at byte offset 0: bad CRC of the record data" in rows[0]["reason"]
     assert "record 0 at byte offset 0: truncated" in rows[1]["reason"]
+
+
+# ------------------------------------------------------------------------ no oracle at evaluation
+def _crossing(agent_1_future_speed: float, agent_2_future_speed: float) -> ScenarioSpec:
+    """Two cars towards a crossing at the origin: 11 east-bound on y = 0, 22 north-bound on x = 0.
+
+    The observed 11 steps are the same whatever the speeds (both at 10 m/s): at the current step 11 is
+    at (-20, 0) and 22 at (0, -15), no conflict in the history, and 22 is further ahead along 11's
+    heading (20 m) than 11 along 22's (15 m), so the observed-window rule makes 22 the influencer. The
+    future speeds decide who crosses first.
+    """
+    speeds_1 = [10.0] * (CURRENT + 1) + [agent_1_future_speed] * (NUM_STEPS - CURRENT - 1)
+    speeds_2 = [10.0] * (CURRENT + 1) + [agent_2_future_speed] * (NUM_STEPS - CURRENT - 1)
+    xy_1 = piecewise_path((-30.0, 0.0), 0.0, speeds_1)
+    xy_2 = piecewise_path((0.0, -25.0), math.pi / 2, speeds_2)
+    return ScenarioSpec(tracks=[(11, VEHICLE, xy_1), (22, VEHICLE, xy_2)], objects_of_interest=[11, 22],
+                        tracks_to_predict=[0, 1])
+
+
+@pytest.mark.unit
+def test_validation_pair_order_does_not_read_the_future() -> None:
+    first_11, first_22 = _crossing(20.0, 5.0), _crossing(4.0, 15.0)  # only the futures differ
+    # Training labels: the future decides (11 crosses first in one, 22 in the other).
+    assert load(first_11, "train").track_a.track_id == "11"
+    assert load(first_22, "train").track_a.track_id == "22"
+    # Validation: the same A whatever the future: the observed-window rule's influencer, 22.
+    val_11, val_22 = load(first_11, "val"), load(first_22, "val")
+    assert val_11.track_a.track_id == val_22.track_a.track_id == "22"
+    assert val_11.extra["pair_order_window"] == "observed"
+    # The relation label still comes from the future (a label, stated for the first object of interest 11).
+    assert (val_11.relation, val_22.relation) == ("pass", "yield")
+    assert val_11.extra["relation_window"] == "future"
+    # The oracle, asked for explicitly, orders validation pairs by the future.
+    assert load(first_11, "val", relation_oracle=True).track_a.track_id == "11"
+    assert load(first_11, "val", relation_oracle=True).extra["pair_order_window"] == "future"
+    # Test split: no future at all; same order as validation.
+    assert load(first_11, "test").track_a.track_id == "22" and load(first_11, "test").relation == "none"
+
+
+@pytest.mark.unit
+def test_relation_oracle_is_off_in_every_shipped_config() -> None:
+    from cgtp_data.config import default_config_path, load_preprocess_config
+
+    for name in ("waymo", "argoverse", "argoverse2", "synthetic"):
+        assert load_preprocess_config(default_config_path(name)).pairs.relation_oracle is False
