@@ -86,13 +86,17 @@ class LaneGraph:
     Args:
         lanes: the segments; ids must be unique and centerlines at least 2 finite points.
         map_id: a name for messages (file or city).
+        unindexed_lane_ids: lanes kept in the graph (ids, links, lengths, flags) but left out of the
+            spatial index, so that :meth:`lanes_near` never returns them: they are never start lanes
+            (e.g. bike lanes, for a scene whose pair are not cyclists).
 
     Raises:
         MapFormatError: duplicate ids or degenerate centerlines.
     """
 
-    def __init__(self, lanes: Iterable[LaneSegment], map_id: str = "") -> None:
+    def __init__(self, lanes: Iterable[LaneSegment], map_id: str = "", unindexed_lane_ids: Iterable[int] = ()) -> None:
         self.map_id = map_id
+        self.unindexed_lane_ids = frozenset(unindexed_lane_ids)
         self._lanes: dict[int, LaneSegment] = {}
         self._length_cache: dict[int, float] = {}
         for lane in lanes:
@@ -181,12 +185,18 @@ class LaneGraph:
         lengths = np.add.reduceat(seg_len, first_seg)
         self._length_cache.update(zip(ids, lengths.tolist(), strict=True))
         self._first_seg = dict(zip(ids, zip(first_seg.tolist(), num_segs.tolist(), strict=True), strict=True))
-        # Each segment goes into every cell its bounding box touches.
+        # Each segment goes into every cell its bounding box touches (unindexed lanes' segments into none).
         lo = np.floor(np.minimum(self._seg_start, self._seg_end) / GRID_CELL_M).astype(np.int64)
         hi = np.floor(np.maximum(self._seg_start, self._seg_end) / GRID_CELL_M).astype(np.int64)
         span_y = hi[:, 1] - lo[:, 1] + 1
         cells_per_seg = (hi[:, 0] - lo[:, 0] + 1) * span_y
+        if self.unindexed_lane_ids:
+            skip = np.isin(self._index_lane_ids, np.fromiter(self.unindexed_lane_ids, dtype=np.int64))
+            cells_per_seg = np.where(skip[self._seg_lane], 0, cells_per_seg)
         seg = np.repeat(np.arange(len(lo), dtype=np.int64), cells_per_seg)
+        if seg.size == 0:
+            self._cells = {}
+            return
         k = np.arange(len(seg), dtype=np.int64) - np.repeat(np.cumsum(cells_per_seg) - cells_per_seg, cells_per_seg)
         cx = lo[seg, 0] + k // span_y[seg]
         cy = lo[seg, 1] + k % span_y[seg]

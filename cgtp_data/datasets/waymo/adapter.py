@@ -11,7 +11,6 @@ See ``docs/waymo.md`` for every rule.
 from __future__ import annotations
 
 import logging
-import math
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any, ClassVar, Final
@@ -20,22 +19,20 @@ import numpy as np
 from google.protobuf.message import DecodeError
 
 from cgtp_data.datasets.base import AdapterOptions, DatasetAdapter, SceneSource
-from cgtp_data.datasets.waymo import proto
+from cgtp_data.datasets.waymo import proto, wire
 from cgtp_data.datasets.waymo.relation import AgentPath, PairRelation, classify_pair
-from cgtp_data.datasets.waymo.states import STATE_COLUMNS, state_array, state_array_protobuf
+from cgtp_data.datasets.waymo.states import STATE_COLUMNS, state_array, state_array_lite, state_array_protobuf
 from cgtp_data.datasets.waymo.tfrecord import read_record, scan_records
 from cgtp_data.errors import MapFormatError, RawDataError, SceneError
-from cgtp_data.maps.lane_graph import LaneGraph, LaneSegment, TurnDirection
+from cgtp_data.maps.lane_graph import LaneGraph, LaneSegment
+from cgtp_data.maps.lane_topology import lane_flags
 from cgtp_data.scene import DatasetName, ObjectType, Scene, Track
-from cgtp_data.types import NDArrayBool, NDArrayF64
+from cgtp_data.types import NDArrayBool, NDArrayF64, NDArrayI64
 
 logger = logging.getLogger(__name__)
 
 TFRECORD_GLOB: Final = "*.tfrecord*"
 """Files listed under ``raw_dir`` (recursively): ``training.tfrecord-00000-of-01000`` and the like."""
-
-TURN_MIN_HEADING_CHANGE_RAD: Final = math.radians(30.0)
-"""An interpolating (junction) lane turning more than this from start to end is LEFT or RIGHT."""
 
 STEP_S: Final = 0.1
 """Waymo's sampling period (10 Hz); used only to extend timestamps past the end of a short record."""
@@ -110,13 +107,14 @@ class WaymoAdapter(DatasetAdapter):
 
 
 def parse_scenario(data: bytes, where: str) -> Any:
-    """Parse one record as a ``Scenario``; recognise the older tf.Example layout with a clear message.
+    """Parse one record as a ``proto.ScenarioLite`` (states and lane points left as bytes); recognise the
+    older tf.Example layout with a clear message.
 
     Raises:
         RawDataError: not a ``Scenario`` record.
     """
     try:
-        scenario = proto.Scenario.FromString(data)
+        scenario = proto.ScenarioLite.FromString(data)
     except DecodeError as exc:
         raise RawDataError(_not_a_scenario_message(data, where, f"protobuf: {exc}")) from exc
     if not scenario.scenario_id and len(scenario.tracks) == 0:
@@ -149,9 +147,10 @@ def _tf_example_keys(data: bytes) -> list[str]:
 def scenario_to_scene(
     scenario: Any, options: AdapterOptions, source: SceneSource, where: str, data: bytes | None = None
 ) -> Scene:
-    """Build the ``Scene`` of a parsed ``Scenario`` (the adapter's pure core).
+    """Build the ``Scene`` of a parsed ``ScenarioLite`` or ``Scenario`` (the adapter's pure core).
 
-    ``data``, the record's bytes, enables the vectorised state decoder (:mod:`.states`).
+    ``data``, the record's bytes, enables the vectorised decoders of states and lane points
+    (:mod:`.states`, :mod:`.wire`); without it (or where they decline) protobuf reads them.
 
     Raises:
         RawDataError, SceneError, MapFormatError: see :meth:`WaymoAdapter.load_scene`.
@@ -191,9 +190,7 @@ def scenario_to_scene(
     if take_times < num_steps:
         timestamps[take_times:] = timestamps[take_times - 1] + STEP_S * np.arange(1, num_steps - take_times + 1)
 
-    states = state_array(data, len(tracks_pb), num_proto_steps) if data is not None else None  # (N, S, 8)
-    if states is None:
-        states = state_array_protobuf(tracks_pb, num_proto_steps)
+    states = _states(scenario, data, num_proto_steps)  # (N, S, 8)
     grid = np.zeros((states.shape[0], num_steps, states.shape[2]), dtype=np.float64)
     grid[:, :take] = states[:, first : first + take]
     valid = grid[:, :, _VALID] > 0.5
@@ -204,7 +201,11 @@ def scenario_to_scene(
     agent_a, agent_b, relation, pair_extra = choose_pair(
         scenario, tracks, t_obs, has_future, where, order_by_future=order_by_future
     )
-    lane_graph = build_lane_graph(scenario, current, scene_id) if options.use_map else None
+    # Bike lanes are start lanes only for a pair with a cyclist (then for both agents: one lane graph).
+    cyclist = ObjectType.CYCLIST in (tracks[agent_a].object_type, tracks[agent_b].object_type)
+    lane_graph = None
+    if options.use_map:
+        lane_graph = build_lane_graph(scenario, current, scene_id, data, index_bike_lanes=cyclist)
 
     extra = {
         "record": str(source.record),
@@ -229,6 +230,19 @@ def scenario_to_scene(
         relation=relation,
         extra=extra,
     )
+
+
+def _states(scenario: Any, data: bytes | None, num_steps: int) -> NDArrayF64:
+    """(N, S, 8) states of every track: from the record bytes when possible, else through protobuf."""
+    if data is not None:
+        lite = scenario if isinstance(scenario, proto.ScenarioLite) else proto.ScenarioLite.FromString(data)
+        states = state_array_lite(data, lite.tracks, num_steps)
+        if states is None:
+            states = state_array(data, len(lite.tracks), num_steps)
+        if states is not None:
+            return states
+    full = scenario if isinstance(scenario, proto.Scenario) else proto.Scenario.FromString(data)
+    return state_array_protobuf(full.tracks, num_steps)
 
 
 def _make_tracks(tracks_pb: Sequence[Any], grid: NDArrayF64, valid: NDArrayBool, t_obs: int) -> tuple[Track, ...]:
@@ -367,70 +381,115 @@ def _agent_path(track: Track, window: slice) -> AgentPath:
 
 
 # ---------------------------------------------------------------------------------- map
-def build_lane_graph(scenario: Any, current: int, map_id: str) -> LaneGraph:
+_MAP_POINT_FIELDS: Final = {
+    1: ("x", wire.WIRE_FIXED64, "<f8"),
+    2: ("y", wire.WIRE_FIXED64, "<f8"),
+    3: ("z", wire.WIRE_FIXED64, "<f8"),
+}
+_POLYLINE_TAG: Final = 0x42
+"""Tag byte of ``LaneCenter.polyline`` (field 8, length-delimited)."""
+
+
+def build_lane_graph(
+    scenario: Any, current: int, map_id: str, data: bytes | None = None, index_bike_lanes: bool = True
+) -> LaneGraph:
     """The ``LaneGraph`` of a scenario's ``LaneCenter`` features.
 
     ``exit_lanes`` are successors, ``entry_lanes`` predecessors, the first left / right neighbour
-    is kept. ``is_intersection`` is the proto's ``interpolating`` flag; such a lane turning more
-    than 30 degrees is LEFT / RIGHT. ``has_traffic_control``: named by a stop sign, or by a traffic
-    signal state at any step up to the current one. Lanes with fewer than 2 points are dropped.
+    is kept. ``is_intersection`` and ``turn_direction`` are derived from the geometry and the links
+    (:mod:`cgtp_data.maps.lane_topology`: lanes crossing other lanes, their fork / merge siblings, sharp
+    corners; a junction lane turning more than 30 degrees is LEFT / RIGHT); the proto's
+    ``interpolating`` flag is not an intersection flag and is not used. ``has_traffic_control``: named
+    by a stop sign, or by a traffic signal state at any step up to the current one. Lanes with fewer
+    than 2 points are dropped. Bike lanes (``TYPE_BIKE_LANE``) stay in the graph, but with
+    ``index_bike_lanes=False`` they are left out of its spatial index, so they are never start lanes.
+
+    Args:
+        scenario: a parsed ``proto.ScenarioLite`` (fast: the points are read from ``data``) or
+            ``proto.Scenario``.
+        data: the record's bytes (needed for the fast path of a ``ScenarioLite``).
 
     Raises:
         MapFormatError: duplicate lane ids.
     """
     controlled: set[int] = set()
+    lane_features = []
     for feature in scenario.map_features:
-        if feature.WhichOneof("feature_data") == "stop_sign":
+        kind = feature.WhichOneof("feature_data")
+        if kind == "lane":
+            lane_features.append((int(feature.id), feature.lane))
+        elif kind == "stop_sign":
             controlled.update(int(i) for i in feature.stop_sign.lane)
     for step in scenario.dynamic_map_states[: current + 1]:
         controlled.update(int(s.lane) for s in step.lane_states)
 
-    lanes: list[LaneSegment] = []
-    dropped = 0
-    for feature in scenario.map_features:
-        if feature.WhichOneof("feature_data") != "lane":
-            continue
-        lane = feature.lane
-        polyline = np.asarray([(p.x, p.y) for p in lane.polyline], dtype=np.float64).reshape(-1, 2)
-        if polyline.shape[0] < 2:
-            dropped += 1
-            continue
-        lane_id = int(feature.id)
-        interpolating = bool(lane.interpolating)
-        lanes.append(
-            LaneSegment(
-                lane_id=lane_id,
-                centerline=polyline,
-                successors=tuple(int(i) for i in lane.exit_lanes),
-                predecessors=tuple(int(i) for i in lane.entry_lanes),
-                left_neighbor=int(lane.left_neighbors[0].feature_id) if len(lane.left_neighbors) else None,
-                right_neighbor=int(lane.right_neighbors[0].feature_id) if len(lane.right_neighbors) else None,
-                is_intersection=interpolating,
-                has_traffic_control=lane_id in controlled,
-                turn_direction=turn_direction(polyline) if interpolating else TurnDirection.NONE,
-            )
+    counts = np.fromiter((len(lane.polyline) for _, lane in lane_features), dtype=np.int64, count=len(lane_features))
+    points = _lane_points(scenario, [lane for _, lane in lane_features], counts, data)
+    keep = counts >= 2
+    if not keep.all():
+        logger.debug("%s: dropped %d lanes with fewer than 2 points", map_id, int((~keep).sum()))
+        point_keep = np.repeat(keep, counts)
+        points, counts = points[point_keep], counts[keep]
+        lane_features = [f for f, k in zip(lane_features, keep.tolist(), strict=True) if k]
+    ids = [lane_id for lane_id, _ in lane_features]
+    index_of = {lane_id: k for k, lane_id in enumerate(ids)}
+    successors = [tuple(int(i) for i in lane.exit_lanes) for _, lane in lane_features]
+    predecessors = [tuple(int(i) for i in lane.entry_lanes) for _, lane in lane_features]
+    junction, turns, _ = lane_flags(
+        points,
+        counts,
+        [[index_of[i] for i in pred if i in index_of] for pred in predecessors],
+        [[index_of[i] for i in succ if i in index_of] for succ in successors],
+    )
+    ends = np.cumsum(counts)
+    starts = (ends - counts).tolist()
+    lanes = [
+        LaneSegment(
+            lane_id=lane_id,
+            centerline=points[start:stop],
+            successors=succ,
+            predecessors=pred,
+            left_neighbor=int(lane.left_neighbors[0].feature_id) if len(lane.left_neighbors) else None,
+            right_neighbor=int(lane.right_neighbors[0].feature_id) if len(lane.right_neighbors) else None,
+            is_intersection=inter,
+            has_traffic_control=lane_id in controlled,
+            turn_direction=turn,
         )
-    if dropped:
-        logger.debug("%s: dropped %d lanes with fewer than 2 points", map_id, dropped)
+        for (lane_id, lane), start, stop, succ, pred, inter, turn in zip(
+            lane_features, starts, ends.tolist(), successors, predecessors, junction.tolist(), turns, strict=True
+        )
+    ]
+    bike = () if index_bike_lanes else [i for i, lane in lane_features if int(lane.type) == proto.LANE_TYPE_BIKE]
     try:
-        return LaneGraph(lanes, map_id=map_id)
+        return LaneGraph(lanes, map_id=map_id, unindexed_lane_ids=bike)
     except MapFormatError as exc:
         raise MapFormatError(f"scenario {map_id}: {exc}") from exc
 
 
-def turn_direction(polyline: NDArrayF64) -> TurnDirection:
-    """LEFT / RIGHT when the centerline's heading turns by more than 30 degrees, counter-clockwise positive.
+def _lane_points(scenario: Any, lanes: Sequence[Any], counts: NDArrayI64, data: bytes | None) -> NDArrayF64:
+    """(sum(counts), 2) float64 (x, y) of every lane's polyline, lanes in order.
 
-    The turn is the sum of the wrapped heading changes between consecutive segments longer than 1 cm.
+    A ``ScenarioLite`` with the record's bytes: read straight from the bytes (:mod:`.wire`); otherwise, or
+    when that declines, point by point through protobuf.
     """
-    d = np.diff(polyline, axis=0)
-    seg = d[np.hypot(d[:, 0], d[:, 1]) > 0.01]
-    if seg.shape[0] < 2:
-        return TurnDirection.NONE
-    heading = np.arctan2(seg[:, 1], seg[:, 0])
-    change = float(np.sum((np.diff(heading) + np.pi) % (2 * np.pi) - np.pi))
-    if change > TURN_MIN_HEADING_CHANGE_RAD:
-        return TurnDirection.LEFT
-    if change < -TURN_MIN_HEADING_CHANGE_RAD:
-        return TurnDirection.RIGHT
-    return TurnDirection.NONE
+    lite = isinstance(scenario, proto.ScenarioLite)
+    if lite and data is not None:
+        firsts = [lane.polyline[0] for lane, n in zip(lanes, counts.tolist(), strict=True) if n]
+        samples = [*firsts, *(lane.polyline[-1] for lane, n in zip(lanes, counts.tolist(), strict=True) if n)]
+        layouts = wire.sample_layouts(samples, _MAP_POINT_FIELDS)
+        found = wire.find_records(data, _POLYLINE_TAG, layouts, counts.tolist(), firsts) if layouts else None
+        if found is not None and all({"x", "y"} <= set(layout.fields) for layout in layouts or []):
+            pos, which = found
+            out = np.empty((len(pos), 2), dtype=np.float64)
+            for k, layout in enumerate(layouts or []):
+                members = np.flatnonzero(which == k) if len(layouts or []) > 1 else slice(None)
+                for column, name in enumerate(("x", "y")):
+                    offset, _, fmt = layout.fields[name]
+                    out[members, column] = wire.gather(data, pos[members] + offset + 1, fmt)
+            return out
+    if lite:
+        decoded = (proto.MapPoint.FromString(b) for lane in lanes for b in lane.polyline)
+        coords = [(p.x, p.y) for p in decoded]
+    else:
+        coords = [(p.x, p.y) for lane in lanes for p in lane.polyline]
+    return np.asarray(coords, dtype=np.float64).reshape(-1, 2)

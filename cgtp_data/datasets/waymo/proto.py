@@ -170,6 +170,55 @@ def _build_file() -> descriptor_pb2.FileDescriptorProto:
         ],
     )
 
+    # ---- "lite" forms, wire-identical: each ObjectState and each MapPoint is left as its serialized bytes
+    # (nothing is decoded per state or per point; ``len()`` of the repeated field is still cheap). The
+    # adapter reads the values with the vectorised decoders of ``states.py`` and ``wire.py``.
+    _message(
+        fp,
+        "LaneCenterLite",
+        [
+            _field("speed_limit_mph", 1, _OPTIONAL, dbl),
+            _field("type", 2, _OPTIONAL, enum, "LaneCenter.LaneType"),
+            _field("interpolating", 3, _OPTIONAL, boolean),
+            _field("polyline", 8, _REPEATED, byt),
+            _field("entry_lanes", 9, _REPEATED, i64, packed=True),
+            _field("exit_lanes", 10, _REPEATED, i64, packed=True),
+            _field("left_neighbors", 11, _REPEATED, msg, "LaneNeighbor"),
+            _field("right_neighbors", 12, _REPEATED, msg, "LaneNeighbor"),
+        ],
+    )
+    _message(
+        fp,
+        "MapFeatureLite",
+        [_field("id", 1, _OPTIONAL, i64)]
+        + [_field(n, k, _OPTIONAL, msg, "LaneCenterLite" if t == "LaneCenter" else t) for n, k, t in kinds],
+        oneofs={"feature_data": [n for n, _, _ in kinds]},
+    )
+    _message(
+        fp,
+        "TrackLite",
+        [
+            _field("id", 1, _OPTIONAL, i32),
+            _field("object_type", 2, _OPTIONAL, enum, "Track.ObjectType"),
+            _field("states", 3, _REPEATED, byt),
+        ],
+    )
+    _message(
+        fp,
+        "ScenarioLite",
+        [
+            _field("scenario_id", 5, _OPTIONAL, string),
+            _field("timestamps_seconds", 1, _REPEATED, dbl),
+            _field("current_time_index", 10, _OPTIONAL, i32),
+            _field("tracks", 2, _REPEATED, msg, "TrackLite"),
+            _field("dynamic_map_states", 7, _REPEATED, msg, "DynamicMapState"),
+            _field("map_features", 8, _REPEATED, msg, "MapFeatureLite"),
+            _field("sdc_track_index", 6, _OPTIONAL, i32),
+            _field("objects_of_interest", 4, _REPEATED, i32),
+            _field("tracks_to_predict", 11, _REPEATED, msg, "RequiredPrediction"),
+        ],
+    )
+
     # ---- the same tracks with each ObjectState left as its serialized bytes (wire-identical), for the
     # vectorised state decoder of the adapter.
     _message(fp, "TrackStateBytes", [_field("states", 3, _REPEATED, byt)])
@@ -199,6 +248,9 @@ def _cls(name: str) -> Any:
 
 Scenario: Final = _cls("Scenario")
 """``waymo.open_dataset.Scenario`` (subset); ``Scenario.FromString(data)`` parses a record."""
+ScenarioLite: Final = _cls("ScenarioLite")
+"""``Scenario`` with every ``ObjectState`` and lane ``MapPoint`` left as bytes (see ``_build_file``)."""
+MapPoint: Final = _cls("MapPoint")
 MapFeature: Final = _cls("MapFeature")
 LaneCenter: Final = _cls("LaneCenter")
 Track: Final = _cls("Track")

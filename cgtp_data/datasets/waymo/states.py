@@ -23,7 +23,7 @@ from typing import Any, Final
 
 import numpy as np
 
-from cgtp_data.datasets.waymo import proto
+from cgtp_data.datasets.waymo import proto, wire
 from cgtp_data.types import NDArrayF64
 
 STATE_COLUMNS: Final = ("center_x", "center_y", "heading", "velocity_x", "velocity_y", "length", "width", "valid")
@@ -47,6 +47,8 @@ _FIELDS: Final = {
     11: ("valid", _WIRE_VARINT, "u1"),
 }
 _WIDTH: Final = {_WIRE_FIXED64: 8, _WIRE_FIXED32: 4, _WIRE_VARINT: 1}
+_STATES_TAG: Final = 0x1A
+"""Tag byte of ``Track.states`` (field 3, length-delimited)."""
 
 
 def _layout_of(state: bytes) -> tuple[np.dtype[Any], dict[str, int]] | None:
@@ -113,6 +115,42 @@ def state_array(data: bytes, num_tracks: int, num_steps: int) -> NDArrayF64 | No
             if name in layout[1]:
                 out[members, column] = records[name]
     return out.reshape(num_tracks, num_steps, len(STATE_COLUMNS))
+
+
+def state_array_lite(data: bytes, tracks_lite: Sequence[Any], num_steps: int) -> NDArrayF64 | None:
+    """(N, S, 8) float64 states read straight from the record bytes, or None (then use :func:`state_array`).
+
+    ``tracks_lite`` are the record's ``proto.ScenarioLite`` tracks (their states left as bytes): they give the
+    count of states per track and each track's first state, which :func:`wire.find_records` checks the
+    entries it finds against. The layouts are sampled from every track's first and last state and all of
+    the first track's.
+    """
+    counts = [len(track.states) for track in tracks_lite]
+    if any(c != num_steps for c in counts):
+        return None
+    if not counts or num_steps == 0:
+        return np.zeros((len(counts), num_steps, len(STATE_COLUMNS)), dtype=np.float64)
+    firsts = [track.states[0] for track in tracks_lite]
+    samples = [*firsts, *(track.states[-1] for track in tracks_lite), *tracks_lite[0].states]
+    layouts = wire.sample_layouts(samples, _FIELDS, MAX_LAYOUTS)
+    if layouts is None:
+        return None
+    found = wire.find_records(data, _STATES_TAG, layouts, counts, firsts)
+    if found is None:
+        return None
+    pos, which = found
+    columns = np.zeros((len(STATE_COLUMNS), len(pos)), dtype=np.float64)  # column-major: contiguous writes
+    for k, layout in enumerate(layouts):
+        members = np.flatnonzero(which == k) if len(layouts) > 1 else slice(None)
+        at = pos[members]
+        for column, name in enumerate(STATE_COLUMNS):
+            if name in layout.fields:
+                offset, _, fmt = layout.fields[name]
+                values = wire.gather(data, at + offset + 1, fmt)
+                if name == "valid" and not (values <= 1).all():
+                    return None
+                columns[column, members] = values
+    return columns.T.reshape(len(counts), num_steps, len(STATE_COLUMNS))
 
 
 def state_array_protobuf(tracks_pb: Sequence[Any], num_steps: int) -> NDArrayF64:

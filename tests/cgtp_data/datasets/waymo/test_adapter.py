@@ -11,10 +11,9 @@ import numpy as np
 import pytest
 
 from cgtp_data.datasets.base import AdapterOptions, SceneSource, adapter_class
-from cgtp_data.datasets.waymo.adapter import WaymoAdapter, turn_direction
+from cgtp_data.datasets.waymo.adapter import WaymoAdapter
 from cgtp_data.datasets.waymo.tfrecord import FOOTER_BYTES, HEADER_BYTES, write_record
 from cgtp_data.errors import CgtpError, RawDataError, SceneError
-from cgtp_data.maps.lane_graph import TurnDirection
 from cgtp_data.scene import DatasetName, ObjectType, Scene
 from tests.cgtp_data.datasets.waymo.protos import CURRENT, NUM_STEPS, VEHICLE, ScenarioSpec, load, piecewise_path
 
@@ -246,20 +245,6 @@ def test_history_shorter_than_t_obs_is_a_scene_error(waymo_dir: Path) -> None:
 
 
 @pytest.mark.unit
-@pytest.mark.parametrize(
-    ("points", "expected"),
-    [
-        ([(0, 0), (10, 0), (20, 0)], TurnDirection.NONE),
-        ([(0, 0), (5, 0), (10, 5), (10, 10)], TurnDirection.LEFT),
-        ([(0, 0), (5, 0), (10, -5), (10, -10)], TurnDirection.RIGHT),
-        ([(0, 0), (5, 0), (10, 1)], TurnDirection.NONE),  # 11 degrees
-    ],
-    ids=["straight", "left", "right", "slight"],
-)
-def test_turn_direction(points: list[tuple[float, float]], expected: TurnDirection) -> None:
-    assert turn_direction(np.asarray(points, dtype=np.float64)) is expected
-
-
 @pytest.mark.integration
 def test_interactive_scene_makes_a_valid_sample(interactive: Scene) -> None:
     sample_module = pytest.importorskip("cgtp_data.features.sample")

@@ -1,0 +1,148 @@
+"""Vectorised reading of fixed-layout repeated messages straight from a record's bytes.
+
+A ``Scenario`` holds ~23k ``ObjectState`` and ~10k lane ``MapPoint`` messages. Decoding them
+through protobuf costs a Python object per message and field; but a writer emits each of them in
+one of a few *fixed layouts*: the same fields, in the same order, all fixed-width (doubles, floats,
+a one-byte ``valid`` varint), so the same byte length. Each such message sits in the record as
+``[entry tag][length][payload]`` (one-byte length below 128).
+
+:func:`find_records` finds every entry of the given layouts in the record with numpy (the entry tag,
+the length byte and every field tag at its offset must match), then proves the result is exactly the
+repeated field: the number found per parent (a track, a lane) must equal the parent's count from
+the "lite" parse (``proto.ScenarioLite``, which leaves each message as bytes), the entries of a parent
+must be back to back, and each parent's first entry must be byte-identical to its first element from
+the lite parse. Anything else (a layout not sampled, a multi-byte length, a stray match inside a
+double) fails one of those checks and returns None; callers then take the protobuf path.
+:func:`gather` reads one field of every entry through an unaligned strided view (no copies per
+message).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import Final
+
+import numpy as np
+
+WIRE_VARINT: Final = 0
+WIRE_FIXED64: Final = 1
+WIRE_FIXED32: Final = 5
+_WIDTH: Final = {WIRE_FIXED64: 8, WIRE_FIXED32: 4, WIRE_VARINT: 1}
+
+FieldSpec = Mapping[int, tuple[str, int, str]]
+"""Field number -> (name, wire type, numpy format) of the fields a layout may hold."""
+
+
+@dataclass(frozen=True)
+class Layout:
+    """One fixed byte layout of a message.
+
+    Attributes:
+        length: payload bytes. fields: name -> (offset of its tag byte in the payload, tag byte, numpy format).
+    """
+
+    length: int
+    fields: Mapping[str, tuple[int, int, str]]
+
+
+def layout_of(payload: bytes, spec: FieldSpec) -> Layout | None:
+    """The layout of one serialized message, or None if some field is not a known fixed-width field
+    (or repeats, or is a varint other than a one-byte 0 or 1)."""
+    fields: dict[str, tuple[int, int, str]] = {}
+    pos = 0
+    while pos < len(payload):
+        tag = payload[pos]
+        entry = spec.get(tag >> 3)
+        if tag >= 0x80 or entry is None or entry[1] != tag & 7 or entry[0] in fields:
+            return None
+        name, wire, fmt = entry
+        if wire == WIRE_VARINT and (pos + 1 >= len(payload) or payload[pos + 1] > 1):
+            return None
+        fields[name] = (pos, tag, fmt)
+        pos += 1 + _WIDTH[wire]
+    if pos != len(payload) or not 0 < len(payload) < 0x80:
+        return None
+    return Layout(len(payload), fields)
+
+
+def sample_layouts(samples: Sequence[bytes], spec: FieldSpec, max_layouts: int = 8) -> list[Layout] | None:
+    """The layouts of some sampled messages, one per distinct length (the first sample of each length), or
+    None if one is not a fixed layout or there are more than ``max_layouts``. Another message of a sampled
+    length but another layout is caught by :func:`find_records` (it does not match, so the count is off)."""
+    by_length: dict[int, Layout] = {}
+    for payload in samples:
+        if len(payload) in by_length:
+            continue
+        layout = layout_of(payload, spec)
+        if layout is None or len(by_length) == max_layouts:
+            return None
+        by_length[len(payload)] = layout
+    return list(by_length.values())
+
+
+def find_records(
+    data: bytes, entry_tag: int, layouts: Sequence[Layout], counts: Sequence[int], firsts: Sequence[bytes]
+) -> tuple[np.ndarray, np.ndarray] | None:
+    """Payload offsets of every entry of a repeated field, in record order, and each entry's layout index.
+
+    Args:
+        data: the record. entry_tag: the tag byte of the repeated field (e.g. 0x1a for ``Track.states``).
+        layouts: the layouts the entries may have. counts: entries per parent, in record order.
+        firsts: each parent's first entry (payload bytes), for the parents with a non-zero count.
+
+    Returns:
+        ((M,) int64 payload offsets, (M,) int64 layout indices), ``M = sum(counts)``; or None when the
+        entries found are not exactly the repeated field (see the module docstring).
+    """
+    buf = np.frombuffer(data, dtype=np.uint8)
+    total = int(sum(counts))
+    empty = np.zeros(0, dtype=np.int64)
+    if total == 0:
+        return empty, empty
+    if not layouts:
+        return None
+    cand = np.flatnonzero(buf[:-1] == entry_tag)
+    length = buf[cand + 1]
+    found_pos: list[np.ndarray] = []
+    found_layout: list[np.ndarray] = []
+    for k, layout in enumerate(layouts):
+        pos = cand[(length == layout.length) & (cand + 2 + layout.length <= len(buf))] + 2
+        for offset, tag, _ in layout.fields.values():
+            pos = pos[buf[pos + offset] == tag]
+        found_pos.append(pos)
+        found_layout.append(np.full(len(pos), k, dtype=np.int64))
+    pos = np.concatenate(found_pos)
+    if len(pos) != total:
+        return None
+    order = np.argsort(pos, kind="stable")
+    pos, which = pos[order], np.concatenate(found_layout)[order]
+    lengths = np.asarray([layout.length for layout in layouts], dtype=np.int64)[which]
+    # Back to back within each parent: the next entry starts right after this one's payload.
+    ends = np.cumsum(np.asarray(counts, dtype=np.int64))
+    last_of_parent = np.zeros(total, dtype=bool)
+    last_of_parent[ends[ends > 0] - 1] = True
+    follows = pos[1:] == pos[:-1] + lengths[:-1] + 2
+    if not (follows | last_of_parent[:-1]).all():
+        return None
+    starts = (ends - np.asarray(counts, dtype=np.int64))[np.asarray(counts) > 0]
+    if len(starts) != len(firsts):
+        return None
+    # Each parent's first entry is byte-identical to the lite parse's first element (one vectorised compare).
+    first_len = np.fromiter(map(len, firsts), dtype=np.int64, count=len(firsts))
+    if not np.array_equal(first_len, lengths[starts]):
+        return None
+    within = np.arange(int(first_len.sum()), dtype=np.int64) - np.repeat(np.cumsum(first_len) - first_len, first_len)
+    if not np.array_equal(buf[np.repeat(pos[starts], first_len) + within], np.frombuffer(b"".join(firsts), np.uint8)):
+        return None
+    return pos, which
+
+
+def gather(data: bytes, offsets: np.ndarray, fmt: str) -> np.ndarray:
+    """Values of numpy format ``fmt`` (``<f8``, ``<f4``, ``u1``) at byte ``offsets`` of ``data`` (unaligned)."""
+    dtype = np.dtype(fmt)
+    count = len(data) - dtype.itemsize + 1
+    if count <= 0:
+        return np.zeros(len(offsets), dtype=dtype)
+    view = np.ndarray((count,), dtype=dtype, buffer=data, offset=0, strides=(1,))
+    return view[offsets]
