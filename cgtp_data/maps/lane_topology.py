@@ -88,7 +88,9 @@ def heading_change_rad(points: NDArrayF64, num_points: NDArrayI64) -> NDArrayF64
     """(L,) float64 radians: each lane's turn from entry to exit, counter-clockwise positive.
 
     The unwrapped sum of the direction changes between consecutive chords (about ``CHORD_M`` long, so
-    the 0.5 m sampling noise of a surveyed centerline does not add up), so a U-turn gives about +-pi.
+    the 0.5 m sampling noise of a surveyed centerline does not add up), so a U-turn gives about +-pi,
+    plus half of the first and the last change (the chords' directions are the tangents half a chord
+    in from the lane's ends).
     """
     idx, lane = _chord_points(points, num_points, 0.0)
     return _heading_change(points, len(num_points), idx, lane)
@@ -104,7 +106,15 @@ def _heading_change(points: NDArrayF64, num_lanes: int, idx: NDArrayI64, lane: N
     angle = np.arctan2(d[same, 1], d[same, 0])
     turn_same = chord_lane[1:] == chord_lane[:-1]
     change = np.remainder(np.diff(angle) + np.pi, 2.0 * np.pi) - np.pi
-    out += np.bincount(chord_lane[1:][turn_same], weights=change[turn_same], minlength=num_lanes)
+    change, change_lane = change[turn_same], chord_lane[1:][turn_same]
+    out += np.bincount(change_lane, weights=change, minlength=num_lanes)
+    # The chords' directions are the tangents half a chord in from the ends: add half of the first and of the
+    # last direction change of each lane (exact for a constant curvature), so tight turns do not read short.
+    if change.size:
+        first = np.r_[True, change_lane[1:] != change_lane[:-1]]
+        last = np.r_[change_lane[1:] != change_lane[:-1], True]
+        np.add.at(out, change_lane[first], 0.5 * change[first])
+        np.add.at(out, change_lane[last], 0.5 * change[last])
     return out
 
 
@@ -161,7 +171,9 @@ def crossing_pairs(
     d3, d4 = cross(t, p - q), cross(t, p + r - q)
     denom = np.sqrt((r * r).sum(axis=1) * (t * t).sum(axis=1))
     steep = np.abs(cross(r, t)) >= math.sin(MIN_CROSSING_ANGLE_RAD) * np.maximum(denom, 1e-12)
-    hit = (d1 * d2 < 0) & (d3 * d4 < 0) & steep
+    # Half-open sides (a point on the other line counts as on its left), so that a crossing exactly at a
+    # chord vertex is found once (by one of the two chords meeting there), never zero times.
+    hit = ((d1 >= 0) != (d2 >= 0)) & ((d3 >= 0) != (d4 >= 0)) & steep
     if not hit.any():
         return empty
     found = np.stack([np.minimum(l1[hit], l2[hit]), np.maximum(l1[hit], l2[hit])], axis=1)

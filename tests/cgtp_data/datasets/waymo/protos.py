@@ -87,10 +87,10 @@ def build_scenario(spec: ScenarioSpec) -> Any:
     return scenario
 
 
-def load(spec: ScenarioSpec, split: str = "val", relation_oracle: bool = False, use_map: bool = True) -> Scene:
-    """The adapter's scene of a hand-built scenario (through the serialized bytes, like a real record)."""
-    data = bytes(build_scenario(spec).SerializeToString())
+def load(spec: ScenarioSpec | bytes, split: str = "val", relation_oracle: bool = False, use_map: bool = True) -> Scene:
+    """The adapter's scene of a hand-built scenario (or of its serialized bytes), read like a real record."""
+    data = spec if isinstance(spec, bytes) else bytes(build_scenario(spec).SerializeToString())
     options = AdapterOptions(raw_dir=None, map_dir=None, use_map=use_map, split=split, t_obs=11, t_fut=80,  # type: ignore[arg-type]
                              relation_oracle=relation_oracle)
     source = SceneSource(path=None, relative="handmade.tfrecord")  # type: ignore[arg-type]
-    return scenario_to_scene(proto.Scenario.FromString(data), options, source, "handmade.tfrecord", data)
+    return scenario_to_scene(proto.ScenarioLite.FromString(data), options, source, "handmade.tfrecord", data)
