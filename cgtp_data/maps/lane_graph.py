@@ -159,7 +159,7 @@ class LaneGraph:
             self._seg_end = np.zeros((0, 2))
             self._seg_lane = np.zeros(0, dtype=np.int64)
             self._seg_s0 = np.zeros(0)
-            self._cells: dict[tuple[int, int], NDArrayI64] = {}
+            self._set_cells(np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64))
             self._first_seg: dict[int, tuple[int, int]] = {}
             return
         centerlines = [np.asarray(self._lanes[lid].centerline, dtype=np.float64) for lid in ids]
@@ -194,28 +194,37 @@ class LaneGraph:
             skip = np.isin(self._index_lane_ids, np.fromiter(self.unindexed_lane_ids, dtype=np.int64))
             cells_per_seg = np.where(skip[self._seg_lane], 0, cells_per_seg)
         seg = np.repeat(np.arange(len(lo), dtype=np.int64), cells_per_seg)
-        if seg.size == 0:
-            self._cells = {}
-            return
         k = np.arange(len(seg), dtype=np.int64) - np.repeat(np.cumsum(cells_per_seg) - cells_per_seg, cells_per_seg)
         cx = lo[seg, 0] + k // span_y[seg]
         cy = lo[seg, 1] + k % span_y[seg]
-        order = np.lexsort((seg, cy, cx))  # by cell, then segment index (ascending in each cell)
-        cx, cy, seg = cx[order], cy[order], seg[order]
-        new_cell = np.flatnonzero((cx[1:] != cx[:-1]) | (cy[1:] != cy[:-1])) + 1
-        heads = np.concatenate([[0], new_cell])
-        keys = zip(cx[heads].tolist(), cy[heads].tolist(), strict=True)
-        self._cells = dict(zip(keys, np.split(seg, new_cell), strict=True))
+        self._set_cells(cx, cy, seg)
+
+    def _set_cells(self, cx: NDArrayI64, cy: NDArrayI64, seg: NDArrayI64) -> None:
+        """The grid index: entries (cell, segment) sorted by cell (x, then y), then segment.
+
+        Kept as sorted arrays (``_cell_x``, ``_cell_y``: the occupied cells; ``_cell_start``: where each
+        cell's segments begin in ``_cell_segs``) rather than a dict of per-cell arrays, so building it
+        costs a few vectorised passes whatever the number of cells.
+        """
+        order = np.lexsort((seg, cy, cx))
+        cx, cy = cx[order], cy[order]
+        self._cell_segs: NDArrayI64 = seg[order]
+        heads = np.flatnonzero(np.concatenate([[True], (cx[1:] != cx[:-1]) | (cy[1:] != cy[:-1])])) if len(seg) else seg
+        self._cell_x: NDArrayI64 = cx[heads]
+        self._cell_y: NDArrayI64 = cy[heads]
+        self._cell_start: NDArrayI64 = np.append(heads, len(seg)).astype(np.int64)
 
     def _segments_near(self, xy: NDArrayF64, radius_m: float) -> NDArrayI64:
         lo = np.floor((xy - radius_m) / GRID_CELL_M).astype(np.int64)
         hi = np.floor((xy + radius_m) / GRID_CELL_M).astype(np.int64)
-        found = [
-            self._cells[(cx, cy)]
-            for cx in range(lo[0], hi[0] + 1)
-            for cy in range(lo[1], hi[1] + 1)
-            if (cx, cy) in self._cells
-        ]
+        # The occupied cells in the query box: for each column cx, the run of cells with lo_y <= cy <= hi_y.
+        first = int(np.searchsorted(self._cell_x, lo[0], side="left"))
+        stop = int(np.searchsorted(self._cell_x, hi[0], side="right"))
+        found = []
+        if first < stop:
+            cell_y = self._cell_y[first:stop]
+            inside = np.flatnonzero((cell_y >= lo[1]) & (cell_y <= hi[1])) + first
+            found = [self._cell_segs[self._cell_start[c] : self._cell_start[c + 1]] for c in inside.tolist()]
         if not found:
             return np.zeros(0, dtype=np.int64)
         # A segment spanning several cells appears more than once; callers tolerate repeats.

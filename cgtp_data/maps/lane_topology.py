@@ -46,7 +46,7 @@ TURN_MIN_RAD: Final = math.radians(30.0)
 SHARP_TURN_MIN_RAD: Final = math.radians(45.0)
 SHARP_TURN_MAX_RADIUS_M: Final = 15.0
 """A lane turning more than ``SHARP_TURN_MIN_RAD`` on a mean radius below this is a junction corner."""
-_CELL_M: Final = 8.0
+_CELL_M: Final = 4.0
 """Side of the grid cells that pair chords for the crossing test."""
 
 
@@ -63,13 +63,19 @@ def _arc_lengths(points: NDArrayF64, num_points: NDArrayI64) -> tuple[NDArrayF64
     return s, lane, s[ends - 1]
 
 
-def _chord_points(points: NDArrayF64, num_points: NDArrayI64, margin_m: float) -> tuple[NDArrayI64, NDArrayI64]:
+_Arcs = tuple[NDArrayF64, NDArrayI64, NDArrayF64]
+
+
+def _chord_points(
+    points: NDArrayF64, num_points: NDArrayI64, margin_m: float, arcs: _Arcs | None = None
+) -> tuple[NDArrayI64, NDArrayI64]:
     """Indices (into ``points``) of the chord vertices of every lane, and their lane index.
 
     A lane keeps its points between ``margin_m`` from either end, thinned to one every ``CHORD_M`` of
-    arc length, plus the last such point; lanes left with fewer than 2 vertices keep none.
+    arc length, plus the last such point; lanes left with fewer than 2 vertices keep none. ``arcs``:
+    :func:`_arc_lengths` of the points, if already computed.
     """
-    s, lane, length = _arc_lengths(points, num_points)
+    s, lane, length = arcs if arcs is not None else _arc_lengths(points, num_points)
     inner = (s >= margin_m) & (s <= length[lane] - margin_m)
     bucket = np.floor(s / CHORD_M).astype(np.int64)
     keep = inner.copy()
@@ -77,14 +83,16 @@ def _chord_points(points: NDArrayF64, num_points: NDArrayI64, margin_m: float) -
     idx_inner = np.flatnonzero(inner)
     if idx_inner.size:
         lanes_inner = lane[idx_inner]
-        keep[idx_inner[np.r_[lanes_inner[1:] != lanes_inner[:-1], True]]] = True  # each lane's last inner point
+        last = np.ones(len(idx_inner), dtype=bool)
+        last[:-1] = lanes_inner[1:] != lanes_inner[:-1]
+        keep[idx_inner[last]] = True  # each lane's last inner point
     kept = np.flatnonzero(keep)
     kept_lane = lane[kept]
     enough = np.bincount(kept_lane, minlength=len(num_points))[kept_lane] >= 2
     return kept[enough], kept_lane[enough]
 
 
-def heading_change_rad(points: NDArrayF64, num_points: NDArrayI64) -> NDArrayF64:
+def heading_change_rad(points: NDArrayF64, num_points: NDArrayI64, arcs: _Arcs | None = None) -> NDArrayF64:
     """(L,) float64 radians: each lane's turn from entry to exit, counter-clockwise positive.
 
     The unwrapped sum of the direction changes between consecutive chords (about ``CHORD_M`` long, so
@@ -92,7 +100,7 @@ def heading_change_rad(points: NDArrayF64, num_points: NDArrayI64) -> NDArrayF64
     plus half of the first and the last change (the chords' directions are the tangents half a chord
     in from the lane's ends).
     """
-    idx, lane = _chord_points(points, num_points, 0.0)
+    idx, lane = _chord_points(points, num_points, 0.0, arcs)
     return _heading_change(points, len(num_points), idx, lane)
 
 
@@ -111,23 +119,28 @@ def _heading_change(points: NDArrayF64, num_lanes: int, idx: NDArrayI64, lane: N
     # The chords' directions are the tangents half a chord in from the ends: add half of the first and of the
     # last direction change of each lane (exact for a constant curvature), so tight turns do not read short.
     if change.size:
-        first = np.r_[True, change_lane[1:] != change_lane[:-1]]
-        last = np.r_[change_lane[1:] != change_lane[:-1], True]
-        np.add.at(out, change_lane[first], 0.5 * change[first])
-        np.add.at(out, change_lane[last], 0.5 * change[last])
+        boundary = change_lane[1:] != change_lane[:-1]
+        first = np.concatenate([[True], boundary])
+        last = np.concatenate([boundary, [True]])
+        out[change_lane[first]] += 0.5 * change[first]  # one entry per lane: no repeated indices
+        out[change_lane[last]] += 0.5 * change[last]
     return out
 
 
 def crossing_pairs(
-    points: NDArrayF64, num_points: NDArrayI64, linked: Sequence[tuple[int, int]] = ()
+    points: NDArrayF64,
+    num_points: NDArrayI64,
+    linked: Sequence[tuple[int, int]] = (),
+    arcs: _Arcs | None = None,
 ) -> NDArrayI64:
     """(M, 2) int64 lane-index pairs ``(i, j)``, ``i < j``, whose centerlines cross (module docstring).
 
     Args:
         points, num_points: the stacked centerlines (module docstring).
-        linked: lane-index pairs joined by a successor link (in either order); never reported.
+        linked: lane-index pairs joined by a link or siblings (in either order); never reported.
+        arcs: :func:`_arc_lengths` of the points, if already computed.
     """
-    idx, lane = _chord_points(points, num_points, END_MARGIN_M)
+    idx, lane = _chord_points(points, num_points, END_MARGIN_M, arcs)
     empty = np.zeros((0, 2), dtype=np.int64)
     if idx.size < 4:
         return empty
@@ -137,47 +150,45 @@ def crossing_pairs(
     # Each chord goes into every grid cell its bounding box touches; chords sharing a cell are paired.
     lo = np.floor(np.minimum(a, b) / _CELL_M).astype(np.int64)
     hi = np.floor(np.maximum(a, b) / _CELL_M).astype(np.int64)
+    origin = lo.min(axis=0)
+    lo -= origin
+    hi -= origin
     span_y = hi[:, 1] - lo[:, 1] + 1
     per_seg = (hi[:, 0] - lo[:, 0] + 1) * span_y
     seg = np.repeat(np.arange(len(a), dtype=np.int64), per_seg)
     k = np.arange(len(seg), dtype=np.int64) - np.repeat(np.cumsum(per_seg) - per_seg, per_seg)
-    cx = lo[seg, 0] + k // span_y[seg]
-    cy = lo[seg, 1] + k % span_y[seg]
-    order = np.lexsort((seg, cy, cx))
-    cx, cy, seg = cx[order], cy[order], seg[order]
-    new_cell = np.r_[True, (cx[1:] != cx[:-1]) | (cy[1:] != cy[:-1])]
-    cell_id = np.cumsum(new_cell) - 1
-    cell_end = np.r_[np.flatnonzero(new_cell)[1:], len(seg)][cell_id]
-    after = cell_end - np.arange(len(seg)) - 1
+    key = (lo[seg, 0] + k // span_y[seg]) * (int(hi[:, 1].max()) + 1) + (lo[seg, 1] + k % span_y[seg])
+    order = np.argsort(key)
+    key, seg = key[order], seg[order]
+    after = np.searchsorted(key, key, side="right") - np.arange(len(seg)) - 1  # later entries of the same cell
     first = np.repeat(np.arange(len(seg), dtype=np.int64), after)
     second = first + 1 + (np.arange(len(first), dtype=np.int64) - np.repeat(np.cumsum(after) - after, after))
     s1, s2 = seg[first], seg[second]
     l1, l2 = seg_lane[s1], seg_lane[s2]
     other = l1 != l2
-    s1, s2, l1, l2 = s1[other], s2[other], l1[other], l2[other]
+    n = np.int64(len(num_points))
     if linked:
         pairs = np.asarray(linked, dtype=np.int64).reshape(-1, 2)
-        n = np.int64(len(num_points))
         codes = np.concatenate([pairs[:, 0] * n + pairs[:, 1], pairs[:, 1] * n + pairs[:, 0]])
-        free = ~np.isin(l1 * n + l2, codes)
-        s1, s2, l1, l2 = s1[free], s2[free], l1[free], l2[free]
-    p, r = a[s1], b[s1] - a[s1]
-    q, t = a[s2], b[s2] - a[s2]
-
-    def cross(u: NDArrayF64, v: NDArrayF64) -> NDArrayF64:
-        return np.asarray(u[:, 0] * v[:, 1] - u[:, 1] * v[:, 0])
-
-    d1, d2 = cross(r, q - p), cross(r, q + t - p)
-    d3, d4 = cross(t, p - q), cross(t, p + r - q)
-    denom = np.sqrt((r * r).sum(axis=1) * (t * t).sum(axis=1))
-    steep = np.abs(cross(r, t)) >= math.sin(MIN_CROSSING_ANGLE_RAD) * np.maximum(denom, 1e-12)
+        other &= ~np.isin(l1 * n + l2, codes)
+    s1, s2, l1, l2 = s1[other], s2[other], l1[other], l2[other]
+    px, py = a[s1, 0], a[s1, 1]
+    rx, ry = b[s1, 0] - px, b[s1, 1] - py
+    qx, qy = a[s2, 0], a[s2, 1]
+    tx, ty = b[s2, 0] - qx, b[s2, 1] - qy
     # Half-open sides (a point on the other line counts as on its left), so that a crossing exactly at a
     # chord vertex is found once (by one of the two chords meeting there), never zero times.
+    d1 = rx * (qy - py) - ry * (qx - px)
+    d2 = rx * (qy + ty - py) - ry * (qx + tx - px)
+    d3 = tx * (py - qy) - ty * (px - qx)
+    d4 = tx * (py + ry - qy) - ty * (px + rx - qx)
+    sine = np.abs(rx * ty - ry * tx)
+    steep = sine * sine >= math.sin(MIN_CROSSING_ANGLE_RAD) ** 2 * (rx * rx + ry * ry) * (tx * tx + ty * ty)
     hit = ((d1 >= 0) != (d2 >= 0)) & ((d3 >= 0) != (d4 >= 0)) & steep
     if not hit.any():
         return empty
-    found = np.stack([np.minimum(l1[hit], l2[hit]), np.maximum(l1[hit], l2[hit])], axis=1)
-    return np.unique(found, axis=0)
+    codes_hit = np.unique(np.minimum(l1[hit], l2[hit]) * n + np.maximum(l1[hit], l2[hit]))
+    return np.stack([codes_hit // n, codes_hit % n], axis=1)
 
 
 def junction_mask(
@@ -239,9 +250,10 @@ def lane_flags(
     linked = [(k, j) for k, succ in enumerate(successors) for j in succ]
     linked += [(k, j) for k, pred in enumerate(predecessors) for j in pred]
     linked += sibling_pairs(predecessors, successors)
-    crossings = crossing_pairs(points, num_points, linked)
-    _, _, length = _arc_lengths(points, num_points)
-    heading = heading_change_rad(points, num_points)
+    arcs = _arc_lengths(points, num_points)
+    crossings = crossing_pairs(points, num_points, linked, arcs)
+    heading = heading_change_rad(points, num_points, arcs)
+    length = arcs[2]
     junction = junction_mask(len(num_points), crossings, predecessors, successors, heading, length)
     return junction, turn_directions(heading, junction), heading
 
