@@ -49,7 +49,9 @@ SPLIT = {"argoverse": "train", "argoverse2": "val", "waymo": "val"}
 
 def _config(dataset: str):  # type: ignore[no-untyped-def]
     cfg = load_preprocess_config(default_config_path(dataset))
-    cfg = replace(cfg, split=SPLIT[dataset])
+    # Every pair type: the real Waymo pairs are a vehicle with a pedestrian, which the shipped
+    # [pairs] types = ["vehicle"] would leave out (filtered scenes are never featurized).
+    cfg = replace(cfg, split=SPLIT[dataset], pairs=replace(cfg.pairs, types=()))
     if dataset == "argoverse":
         cfg = replace(cfg, features=replace(cfg.features, use_map=False))
     return cfg

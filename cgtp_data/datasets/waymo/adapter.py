@@ -191,12 +191,7 @@ def scenario_to_scene(
         timestamps[take_times:] = timestamps[take_times - 1] + STEP_S * np.arange(1, num_steps - take_times + 1)
 
     states = _states(scenario, data, num_proto_steps)  # (N, S, 8)
-    grid = np.zeros((states.shape[0], num_steps, states.shape[2]), dtype=np.float64)
-    grid[:, :take] = states[:, first : first + take]
-    valid = grid[:, :, _VALID] > 0.5
-    grid[~valid] = 0.0
-
-    tracks = _make_tracks(tracks_pb, grid, valid, t_obs)
+    tracks = _make_tracks(tracks_pb, states[:, first : first + take], num_steps, t_obs)
     order_by_future = has_future and (options.split == "train" or options.relation_oracle)
     agent_a, agent_b, relation, pair_extra = choose_pair(
         scenario, tracks, t_obs, has_future, where, order_by_future=order_by_future
@@ -245,13 +240,31 @@ def _states(scenario: Any, data: bytes | None, num_steps: int) -> NDArrayF64:
     return state_array_protobuf(full.tracks, num_steps)
 
 
-def _make_tracks(tracks_pb: Sequence[Any], grid: NDArrayF64, valid: NDArrayBool, t_obs: int) -> tuple[Track, ...]:
-    """The ``Track`` of every proto track from the (N, T, 8) state grid (each track's arrays are views
-    into one contiguous array per quantity)."""
-    xy = np.ascontiguousarray(grid[:, :, [_X, _Y]])
-    heading = np.ascontiguousarray(grid[:, :, _HEADING])
-    velocity = np.ascontiguousarray(grid[:, :, [_VX, _VY]])
-    boxes = _boxes(grid, valid, t_obs - 1)
+def _make_tracks(tracks_pb: Sequence[Any], window: NDArrayF64, num_steps: int, t_obs: int) -> tuple[Track, ...]:
+    """The ``Track`` of every proto track on the scene's grid of ``num_steps`` steps.
+
+    Args:
+        window: (N, take, 8) states of the grid's first ``take`` steps (the rest are invalid).
+
+    Each track's arrays are views into one contiguous array per quantity, zeros where not valid.
+    """
+    n, take = window.shape[0], window.shape[1]
+    valid = np.zeros((n, num_steps), dtype=bool)
+    valid[:, :take] = window[:, :, _VALID] > 0.5
+    observed = valid[:, :take]
+
+    def column(c: int, out: NDArrayF64) -> None:
+        out[:, :take] = np.where(observed, window[:, :, c], 0.0)
+
+    xy = np.zeros((n, num_steps, 2), dtype=np.float64)
+    velocity = np.zeros((n, num_steps, 2), dtype=np.float64)
+    heading = np.zeros((n, num_steps), dtype=np.float64)
+    column(_X, xy[:, :, 0])
+    column(_Y, xy[:, :, 1])
+    column(_VX, velocity[:, :, 0])
+    column(_VY, velocity[:, :, 1])
+    column(_HEADING, heading)
+    boxes = _boxes(window[:, :, _LENGTH], window[:, :, _WIDTH], observed, t_obs - 1)
     tracks = []
     for k, track_pb in enumerate(tracks_pb):
         type_code = int(track_pb.object_type)
@@ -270,21 +283,23 @@ def _make_tracks(tracks_pb: Sequence[Any], grid: NDArrayF64, valid: NDArrayBool,
     return tuple(tracks)
 
 
-def _boxes(grid: NDArrayF64, valid: NDArrayBool, current: int) -> list[tuple[float, float] | None]:
+def _boxes(
+    length: NDArrayF64, width: NDArrayF64, valid: NDArrayBool, current: int
+) -> list[tuple[float, float] | None]:
     """(length, width) in metres per track: at the current step, else at the nearest valid step with a
     positive size (the earlier one on a tie), else None.
 
     Args:
-        grid: (N, T, 8) state grid. valid: (N, T) bool. current: grid index of the current step.
+        length, width: (N, S) box sizes of the first S grid steps. valid: (N, S) bool.
+        current: grid index of the current step.
     """
-    length, width = grid[:, :, _LENGTH], grid[:, :, _WIDTH]
     good = valid & (length > 0) & (width > 0)
-    distance = np.where(good, np.abs(np.arange(grid.shape[1]) - current)[None, :], grid.shape[1] + 1)
+    distance = np.where(good, np.abs(np.arange(length.shape[1]) - current)[None, :], length.shape[1] + 1)
     pick = np.argmin(distance, axis=1)
-    rows = np.arange(grid.shape[0])
+    rows = np.arange(length.shape[0])
     has_box: NDArrayBool = np.asarray(good.any(axis=1), dtype=bool)
-    chosen_l, chosen_w = length[rows, pick], width[rows, pick]
-    return [(float(chosen_l[k]), float(chosen_w[k])) if has_box[k] else None for k in range(grid.shape[0])]
+    chosen_l, chosen_w = length[rows, pick].tolist(), width[rows, pick].tolist()
+    return [(chosen_l[k], chosen_w[k]) if has_box[k] else None for k in range(length.shape[0])]
 
 
 def _track_id_at(tracks: Sequence[Track], index: int) -> str:
@@ -474,10 +489,13 @@ def _lane_points(scenario: Any, lanes: Sequence[Any], counts: NDArrayI64, data: 
     """
     lite = isinstance(scenario, proto.ScenarioLite)
     if lite and data is not None:
-        firsts = [lane.polyline[0] for lane, n in zip(lanes, counts.tolist(), strict=True) if n]
-        samples = [*firsts, *(lane.polyline[-1] for lane, n in zip(lanes, counts.tolist(), strict=True) if n)]
-        layouts = wire.sample_layouts(samples, _MAP_POINT_FIELDS)
-        found = wire.find_records(data, _POLYLINE_TAG, layouts, counts.tolist(), firsts) if layouts else None
+        with_points = [lane for lane, n in zip(lanes, counts.tolist(), strict=True) if n]
+        firsts = [lane.polyline[0] for lane in with_points]
+        lasts = [lane.polyline[-1] for lane in with_points]
+        layouts = wire.sample_layouts([*firsts, *lasts], _MAP_POINT_FIELDS)
+        found = None
+        if layouts:
+            found = wire.find_records(data, _POLYLINE_TAG, layouts, counts.tolist(), firsts, lasts[-1])
         if found is not None and all({"x", "y"} <= set(layout.fields) for layout in layouts or []):
             pos, which = found
             out = np.empty((len(pos), 2), dtype=np.float64)

@@ -135,7 +135,7 @@ def state_array_lite(data: bytes, tracks_lite: Sequence[Any], num_steps: int) ->
     layouts = wire.sample_layouts(samples, _FIELDS, MAX_LAYOUTS)
     if layouts is None:
         return None
-    found = wire.find_records(data, _STATES_TAG, layouts, counts, firsts)
+    found = wire.find_records(data, _STATES_TAG, layouts, counts, firsts, tracks_lite[-1].states[-1])
     if found is None:
         return None
     pos, which = found

@@ -82,7 +82,12 @@ def sample_layouts(samples: Sequence[bytes], spec: FieldSpec, max_layouts: int =
 
 
 def find_records(
-    data: bytes, entry_tag: int, layouts: Sequence[Layout], counts: Sequence[int], firsts: Sequence[bytes]
+    data: bytes,
+    entry_tag: int,
+    layouts: Sequence[Layout],
+    counts: Sequence[int],
+    firsts: Sequence[bytes],
+    last: bytes | None = None,
 ) -> tuple[np.ndarray, np.ndarray] | None:
     """Payload offsets of every entry of a repeated field, in record order, and each entry's layout index.
 
@@ -90,6 +95,8 @@ def find_records(
         data: the record. entry_tag: the tag byte of the repeated field (e.g. 0x1a for ``Track.states``).
         layouts: the layouts the entries may have. counts: entries per parent, in record order.
         firsts: each parent's first entry (payload bytes), for the parents with a non-zero count.
+        last: the last parent's last entry, if known: only the bytes from the first occurrence of
+            ``firsts[0]`` to the last occurrence of ``last`` are searched (they hold every entry).
 
     Returns:
         ((M,) int64 payload offsets, (M,) int64 layout indices), ``M = sum(counts)``; or None when the
@@ -100,9 +107,15 @@ def find_records(
     empty = np.zeros(0, dtype=np.int64)
     if total == 0:
         return empty, empty
-    if not layouts:
+    if not layouts or not firsts:
         return None
-    cand = np.flatnonzero(buf[:-1] == entry_tag)
+    # The first occurrence of the first entry is at or before it, the last occurrence of the last entry at or
+    # after it: every entry lies in between (a wrong guess only makes the range longer).
+    lo = max(data.find(firsts[0]) - 2, 0)
+    hi = data.rfind(last) + len(last) if last is not None else len(data)
+    if hi < lo:
+        return None
+    cand = np.flatnonzero(buf[lo : hi - 1] == entry_tag) + lo
     length = buf[cand + 1]
     found_pos: list[np.ndarray] = []
     found_layout: list[np.ndarray] = []
