@@ -85,6 +85,13 @@ class DatasetAdapter(ABC):
             RawDataError, SceneError, MissingMapError, MapFormatError: with the file named.
         """
 
+    def map_warnings(self) -> dict[str, int]:
+        """Problems tolerated in the maps read so far, per map file (e.g. degenerate lanes skipped).
+
+        The pipeline adds them to the chunk journals; the run summary counts each map file once.
+        """
+        return {}
+
 
 _REGISTRY: Final = {
     DatasetName.ARGOVERSE: "cgtp_data.datasets.argoverse.adapter:ArgoverseAdapter",

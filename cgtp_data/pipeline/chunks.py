@@ -278,6 +278,7 @@ class _ChunkRun:
         self.run_samples = 0
         self.run_errors = 0
         self.run_filtered = 0
+        self.adapter: DatasetAdapter | None = None
         self._last_live = 0.0
 
     def commit(self, entry: ShardEntry | None, errors: ErrorTableWriter, complete: bool) -> None:
@@ -289,6 +290,8 @@ class _ChunkRun:
             self.journal.error_shards.append(error_entry)
         self.journal.done_keys.extend(self.uncommitted_keys)
         self.uncommitted_keys = []
+        if self.adapter is not None:
+            self.journal.map_warnings.update(self.adapter.map_warnings())
         self.journal.complete = complete
         _journal._atomic_write_text(self.store / journal_name(self.task.chunk), self.journal.to_json())
         refresh_manifest(self.store)
@@ -352,7 +355,7 @@ def run_chunk(task: ChunkTask) -> ChunkResult:
     _remove_orphans(run.store, journal, run.split)
     done = set(journal.done_keys)
     todo = [s for s in task.sources if s.key not in done]
-    adapter = worker_adapter(task.adapter_cls, task.adapter_options)
+    adapter = run.adapter = worker_adapter(task.adapter_cls, task.adapter_options)
     featurize = task.featurize or _default_featurize()
     schema = sample_schema(task.config.features.store_dims(), task.config_hash)
     errors = ErrorTableWriter(run.store, lambda seq: error_shard_name(task.chunk, seq),

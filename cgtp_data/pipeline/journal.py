@@ -102,6 +102,8 @@ class Journal:
         shards / error_shards: committed files of this chunk, in sequence order.
         failures: error counts by :func:`failure_category`. complete: every source is done.
         filtered: sources among ``done_keys`` left out by the ``[pairs] types`` filter (no row anywhere).
+        map_warnings: problems the adapter tolerated in the maps this chunk used, per map file
+            (``DatasetAdapter.map_warnings``, e.g. degenerate lanes skipped).
     """
 
     chunk: int
@@ -114,6 +116,7 @@ class Journal:
     failures: dict[str, int] = field(default_factory=dict)
     complete: bool = False
     filtered: int = 0
+    map_warnings: dict[str, int] = field(default_factory=dict)
 
     @property
     def num_samples(self) -> int:
@@ -153,6 +156,15 @@ def read_journals(store: Path) -> list[Journal]:
     return sorted(out, key=lambda j: j.chunk)
 
 
+def merged_map_warnings(journals: list[Journal]) -> dict[str, int]:
+    """Map warnings of all chunks, each map file counted once (every worker reads the same files)."""
+    merged: dict[str, int] = {}
+    for journal in journals:
+        for path, count in journal.map_warnings.items():
+            merged[path] = max(merged.get(path, 0), count)
+    return dict(sorted(merged.items()))
+
+
 def refresh_manifest(store: Path, complete: bool | None = None) -> Manifest:
     """Rebuild the manifest's shard lists and counts from the journals, atomically, under the store lock."""
     with _store_lock(store):
@@ -162,6 +174,7 @@ def refresh_manifest(store: Path, complete: bool | None = None) -> Manifest:
         manifest.error_shards = sorted((s for j in journals for s in j.error_shards), key=lambda s: s.path)
         manifest.num_errors = sum(j.num_errors for j in journals)
         manifest.num_filtered = sum(j.filtered for j in journals)
+        manifest.map_warnings = merged_map_warnings(journals)
         manifest.updated_utc = _utc_now()
         if complete is not None:
             manifest.complete = complete

@@ -10,7 +10,7 @@ import threading
 import time
 from collections import Counter
 from collections.abc import Iterable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -83,6 +83,7 @@ class PreprocessSummary:
         store_bytes: bytes of sample shards. bytes_per_sample: store_bytes / samples.
         peak_rss_bytes: largest peak RSS seen among workers. complete: every source is done.
         filtered: store-wide sources whose pair the ``[pairs] types`` filter left out (not errors).
+        map_warnings: problems tolerated in the maps (e.g. degenerate lanes skipped), per map file.
     """
 
     store: Path
@@ -105,6 +106,7 @@ class PreprocessSummary:
     peak_rss_bytes: int
     complete: bool
     filtered: int = 0
+    map_warnings: dict[str, int] = field(default_factory=dict)
 
     @property
     def scenes_per_s(self) -> float:
@@ -130,6 +132,9 @@ class PreprocessSummary:
         ]
         if self.filtered:
             lines.insert(3, f"  filtered    {self.filtered} pairs left out by the [pairs] types filter (not errors)")
+        if self.map_warnings:
+            lines.append(f"  map warnings {sum(self.map_warnings.values())} degenerate lane(s) skipped in "
+                         f"{len(self.map_warnings)} map file(s) (named in the log)")
         for category, count in sorted(self.failures.items(), key=lambda kv: (-kv[1], kv[0])):
             lines.append(f"    {count:6d}  {category}")
         lines += [
@@ -309,6 +314,7 @@ def _run_locked(request: PreprocessRequest, out: Path, cls: type[DatasetAdapter]
         peak_rss_bytes=max((r.peak_rss_bytes for r in results), default=_peak_rss_bytes()),
         complete=complete,
         filtered=manifest.num_filtered,
+        map_warnings=dict(manifest.map_warnings),
     )
 
 

@@ -59,6 +59,7 @@ class Manifest:
         complete: True once every source was processed.
         source_count: sources in the run's plan.
         num_filtered: sources whose pair the ``[pairs] types`` filter left out (neither a sample nor an error).
+        map_warnings: problems tolerated in the maps, per map file (e.g. degenerate lanes skipped).
     """
 
     dataset: str
@@ -77,6 +78,7 @@ class Manifest:
     complete: bool = False
     source_count: int = 0
     num_filtered: int = 0
+    map_warnings: dict[str, int] = field(default_factory=dict)
 
     @property
     def num_samples(self) -> int:

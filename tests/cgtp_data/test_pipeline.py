@@ -231,3 +231,28 @@ def test_pair_type_filter_counts_filtered_pairs_and_resume_keeps_the_count(tmp_p
     # No filter: the pedestrian pairs are samples.
     everything = run_preprocess(_request(raw, tmp_path / "all"))
     assert (everything.samples, everything.errors, everything.filtered) == (99, 1, 0)
+
+
+@pytest.mark.integration
+@pytest.mark.parametrize("jobs", [1, 2])
+def test_a_degenerate_way_skips_one_lane_not_the_city(tmp_path: Path, jobs: int) -> None:
+    """One way with a single node in the city map: every scene still makes a sample, and the skipped lane
+    is counted once in the summary and the manifest, however many workers read the map."""
+    from cgtp_data.config import default_config_path, load_preprocess_config
+    from tests.cgtp_data.store.fakes import av1_rows, write_av1_csv, write_av1_map
+
+    map_dir = tmp_path / "maps"
+    path = write_av1_map(map_dir)
+    text = path.read_text().replace("</ArgoverseVectorMap>", '<way lane_id="4242"><nd ref="0"/></way>\n'
+                                    "</ArgoverseVectorMap>")
+    path.write_text(text)
+    for i in range(130):  # 3 chunks of 64, 64, 2 sources
+        write_av1_csv(tmp_path / "data" / f"{i}.csv", av1_rows(i))
+    cfg = load_preprocess_config(default_config_path("argoverse"))
+    request = PreprocessRequest(config=cfg, raw_dir=tmp_path / "data", map_dir=map_dir, out=tmp_path / "store",
+                                num_workers=jobs)
+    summary = run_preprocess(request, JoblibExecutor(2) if jobs == 2 else SerialExecutor())
+    assert summary.errors == 0 and summary.samples == 130
+    assert summary.map_warnings == {str(path): 1}
+    assert "map warnings 1 degenerate lane(s) skipped in 1 map file(s)" in summary.format()
+    assert read_manifest(tmp_path / "store").map_warnings == summary.map_warnings

@@ -27,7 +27,7 @@ from cgtp_data.datasets.argoverse.csv_reader import (
     Av1Sequence,
     read_sequence_csv,
 )
-from cgtp_data.datasets.argoverse.map_xml import KNOWN_MAP_IDS, find_city_map, parse_vector_map
+from cgtp_data.datasets.argoverse.map_xml import KNOWN_MAP_IDS, find_city_map, load_vector_map
 from cgtp_data.datasets.base import AdapterOptions, DatasetAdapter, SceneSource
 from cgtp_data.errors import CgtpError, ConfigError, RawDataError, SceneError
 from cgtp_data.maps.lane_graph import LaneGraph
@@ -49,6 +49,7 @@ class ArgoverseAdapter(DatasetAdapter):
         super().__init__(options)
         self._maps: dict[str, LaneGraph] = {}
         self._map_errors: dict[str, CgtpError] = {}
+        self._map_warnings: dict[str, int] = {}
 
     # ----------------------------------------------------------------------------- layout
     @property
@@ -142,8 +143,13 @@ class ArgoverseAdapter(DatasetAdapter):
         )
 
     # ----------------------------------------------------------------------------- maps
+    def map_warnings(self) -> dict[str, int]:
+        """Degenerate lanes skipped per city map file read so far (see :func:`read_vector_map`)."""
+        return dict(self._map_warnings)
+
     def city_map(self, city: str) -> LaneGraph:
-        """The lane graph of ``city``, parsed on first use and cached (a failure is cached too).
+        """The lane graph of ``city``, parsed on first use and kept (a failure is kept too); parsed maps are
+        also cached on disk across workers and runs (:func:`load_vector_map`).
 
         Raises:
             MissingMapError: no ``pruned_argoverse_<CITY>_*_vector_map.xml`` in :attr:`map_dir`.
@@ -156,12 +162,15 @@ class ArgoverseAdapter(DatasetAdapter):
         if error is not None:  # do not re-parse a broken map for every scene of the city
             raise type(error)(str(error))
         try:
-            graph = parse_vector_map(find_city_map(self.map_dir, city, self.known_map_ids))
+            path = find_city_map(self.map_dir, city, self.known_map_ids)
+            parsed = load_vector_map(path)
         except CgtpError as exc:
             self._map_errors[city] = exc
             raise
-        self._maps[city] = graph
-        return graph
+        if parsed.notes:
+            self._map_warnings[str(path)] = len(parsed.notes)
+        self._maps[city] = parsed.graph
+        return parsed.graph
 
 
 def fit_time_window(seq: Av1Sequence, t_obs: int, t_fut: int, split: str) -> tuple[NDArrayF64, NDArrayF64, NDArrayBool]:

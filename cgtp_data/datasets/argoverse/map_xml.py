@@ -21,6 +21,11 @@ so "billion laughs" and XXE files fail at once instead of expanding), streaming 
 target instead of building an element tree. Node references are resolved after the whole file is
 read, so node and way order does not matter. Map files are named
 ``pruned_argoverse_<CITY>_<ID>_vector_map.xml``; :func:`find_city_map` looks one up by city.
+
+A way with fewer than 2 nodes cannot be a centerline: it is skipped with a warning that names it
+(one bad way must not fail every scene of its city), and noted in :attr:`ParsedMap.notes`, which
+the adapter reports to the run summary. :func:`load_vector_map` goes through the parsed-map cache
+(:mod:`cgtp_data.maps.cache`), so a city map is parsed once per machine, not once per worker.
 """
 
 from __future__ import annotations
@@ -37,6 +42,7 @@ import defusedxml.ElementTree as DET
 import numpy as np
 
 from cgtp_data.errors import MapFormatError, MissingMapError
+from cgtp_data.maps.cache import ParsedMap, cached_parse
 from cgtp_data.maps.lane_graph import LaneGraph, LaneSegment, TurnDirection
 
 log = logging.getLogger(__name__)
@@ -45,6 +51,10 @@ KNOWN_MAP_IDS: Final[Mapping[str, str]] = {"PIT": "10314", "MIA": "10316"}
 """City -> map id of the public Argoverse 1 HD maps (for messages naming the expected file)."""
 
 MAP_GLOB: Final = "pruned_argoverse_{city}_*_vector_map.xml"
+PARSER_NAME: Final = "argoverse1-xml"
+PARSER_VERSION: Final = 2
+"""Bump when what :func:`read_vector_map` makes of a file changes (it keys the parsed-map cache).
+2: ways with fewer than 2 nodes are skipped, not an error."""
 _READ_CHUNK_BYTES: Final = 1 << 20
 
 _TAG_TRAFFIC_CONTROL: Final = "has_traffic_control"
@@ -88,19 +98,34 @@ def find_city_map(map_dir: Path, city: str, known_map_ids: Mapping[str, str] = K
 
 
 def parse_vector_map(path: Path) -> LaneGraph:
+    """The lane graph of one Argoverse 1 vector map file (parsed now; see :func:`read_vector_map`)."""
+    return read_vector_map(path).graph
+
+
+def load_vector_map(path: Path, cache_dir: Path | None = None) -> ParsedMap:
+    """:func:`read_vector_map` through the parsed-map cache (:func:`cgtp_data.maps.cache.cached_parse`).
+
+    Raises:
+        MissingMapError, MapFormatError: as :func:`read_vector_map` (failures are never cached).
+    """
+    return cached_parse(Path(path), read_vector_map, PARSER_NAME, PARSER_VERSION, cache_dir)
+
+
+def read_vector_map(path: Path) -> ParsedMap:
     """Parse one Argoverse 1 vector map file.
 
     Args:
         path: the XML file.
 
     Returns:
-        The lane graph (world frame, metres), ``map_id`` = the file path.
+        The lane graph (world frame, metres, ``map_id`` = the file path) and one note per way skipped
+        for having fewer than 2 nodes (each also logged as a warning).
 
     Raises:
         MissingMapError: the file does not exist.
         MapFormatError: unreadable, truncated, corrupt or hostile XML (DTD entities, external
-            references), a bad attribute or tag value, a way with fewer than 2 nodes or
-            referencing an undefined node, or a map with no lanes. The message names the file.
+            references), a bad attribute or tag value, a way referencing an undefined node, or a map
+            with no lane of at least 2 nodes. The message names the file.
     """
     path = Path(path)
     builder = _MapBuilder(str(path))
@@ -171,16 +196,21 @@ class _MapBuilder:
         return None
 
     # ---------------------------------------------------------------------------- building
-    def build(self) -> LaneGraph:
+    def build(self) -> ParsedMap:
         if not self.lanes:
             raise MapFormatError(f"{self.source}: no <way lane_id=...> elements: not an Argoverse vector map")
         nodes = self.nodes
         segments = []
+        notes = []
         for lane_id, refs, tags, line in self.lanes:
             if len(refs) < 2:
-                raise MapFormatError(
-                    f"{self.source}: line {line}: lane {lane_id} has {len(refs)} <nd> node(s); a centerline needs >= 2"
+                note = (
+                    f"{self.source}: line {line}: lane {lane_id} has {len(refs)} <nd> node(s); a centerline needs"
+                    " >= 2: lane skipped"
                 )
+                log.warning("%s", note)
+                notes.append(note)
+                continue
             try:
                 points = [nodes[r] for r in refs]
             except KeyError as exc:
@@ -201,9 +231,11 @@ class _MapBuilder:
                     turn_direction=tags.get(_TAG_TURN, TurnDirection.NONE),  # type: ignore[arg-type]
                 )
             )
+        if not segments:
+            raise MapFormatError(f"{self.source}: no lane has >= 2 <nd> nodes ({len(notes)} skipped): no usable map")
         graph = LaneGraph(segments, map_id=self.source)
-        log.info("%s: %d lanes, %d nodes", self.source, len(graph), len(nodes))
-        return graph
+        log.info("%s: %d lanes, %d nodes, %d lanes skipped", self.source, len(graph), len(nodes), len(notes))
+        return ParsedMap(graph, tuple(notes))
 
     # ---------------------------------------------------------------------------- helpers
     def _way_tag(self, way: tuple[int, list[str], dict[str, object], int], attrib: dict[str, str]) -> None:

@@ -13,6 +13,7 @@ from cgtp_data.datasets.argoverse import adapter as adapter_module
 from cgtp_data.datasets.argoverse.adapter import ArgoverseAdapter
 from cgtp_data.datasets.base import AdapterOptions, adapter_class
 from cgtp_data.errors import ConfigError, MapFormatError, MissingMapError, RawDataError, SceneError
+from cgtp_data.maps.cache import ParsedMap
 from cgtp_data.maps.lane_graph import LaneGraph
 from cgtp_data.scene import DatasetName, ObjectType, Scene
 from tests.cgtp_data.datasets.argoverse.av1_files import sequence_rows, write_csv, write_fork_map
@@ -159,13 +160,13 @@ def test_city_map_is_parsed_once_and_shared(tmp_path: Path, monkeypatch: pytest.
     map_dir = tmp_path / "maps"
     write_fork_map(map_dir, "PIT", "10314")
     calls: list[Path] = []
-    real = adapter_module.parse_vector_map
+    real = adapter_module.load_vector_map
 
-    def counting(path: Path) -> LaneGraph:
+    def counting(path: Path) -> ParsedMap:
         calls.append(path)
         return real(path)
 
-    monkeypatch.setattr(adapter_module, "parse_vector_map", counting)
+    monkeypatch.setattr(adapter_module, "load_vector_map", counting)
     for name in ["1.csv", "2.csv"]:
         write_csv(tmp_path / "train" / "data" / name, sequence_rows())
     adapter = ArgoverseAdapter(_options(tmp_path, map_dir=map_dir, use_map=True))

@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from cgtp_data.datasets.argoverse.map_xml import expected_map_name, find_city_map, parse_vector_map
+from cgtp_data.datasets.argoverse.map_xml import expected_map_name, find_city_map, parse_vector_map, read_vector_map
 from cgtp_data.errors import MapFormatError, MissingMapError
 from cgtp_data.maps.lane_graph import TurnDirection
 from tests.cgtp_data.datasets.argoverse.av1_files import FORK_LANES, FORK_NODES, vector_map_xml, write_fork_map
@@ -92,7 +92,8 @@ BAD_MAPS = [
     ("binary-garbage", "\x00\x01\x02garbage", "corrupt"),
     ("no-lanes", "<ArgoverseVectorMap><node id='1' x='0' y='0'/></ArgoverseVectorMap>", "no <way"),
     ("missing-node", _GOOD.replace('<node id="4" x="30.0" y="-5.0" height="0.0"/>', ""), "references node 4"),
-    ("one-node-lane", "<m><node id='1' x='0' y='0'/><way lane_id='5'><nd ref='1'/></way></m>", "needs >= 2"),
+    ("only-a-one-node-lane", "<m><node id='1' x='0' y='0'/><way lane_id='5'><nd ref='1'/></way></m>",
+     "no lane has >= 2"),
     ("bad-lane-id", _GOOD.replace('lane_id="101"', 'lane_id="abc"'), "'abc' is not an integer"),
     ("bad-successor", _GOOD.replace('k="successor" v="101"', 'k="successor" v="x1"'), "successor 'x1'"),
     ("bad-neighbor", _GOOD.replace('k="l_neighbor_id" v="103"', 'k="l_neighbor_id" v="?"'), "l_neighbor_id"),
@@ -161,3 +162,19 @@ def test_missing_map_dir_and_ambiguous_maps(tmp_path: Path) -> None:
     write_fork_map(tmp_path, "PIT", "99999")
     with pytest.raises(MapFormatError, match="several maps"):
         find_city_map(tmp_path, "PIT")
+
+
+@pytest.mark.unit
+def test_a_way_with_fewer_than_two_nodes_is_skipped_with_a_warning(tmp_path: Path,
+                                                                   caplog: pytest.LogCaptureFixture) -> None:
+    lanes = [*FORK_LANES, {"lane_id": 777, "refs": [4], "pred": [102]}, {"lane_id": 778, "refs": [], "pred": [102]}]
+    path = tmp_path / "pruned_argoverse_PIT_10314_vector_map.xml"
+    path.write_text(vector_map_xml(lanes, FORK_NODES))
+    with caplog.at_level("WARNING"):
+        parsed = read_vector_map(path)
+    assert parsed.graph.lane_ids == [100, 101, 102, 103]
+    assert len(parsed.notes) == 2
+    assert "lane 777 has 1 <nd> node(s)" in parsed.notes[0] and "lane 778 has 0 <nd> node(s)" in parsed.notes[1]
+    assert all(str(path) in note and "skipped" in note for note in parsed.notes)
+    assert sum("lane 777" in r.getMessage() for r in caplog.records if r.levelname == "WARNING") == 1
+    assert parse_vector_map(path).lane_ids == [100, 101, 102, 103]
