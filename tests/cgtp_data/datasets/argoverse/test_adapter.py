@@ -14,7 +14,6 @@ from cgtp_data.datasets.argoverse.adapter import ArgoverseAdapter
 from cgtp_data.datasets.base import AdapterOptions, adapter_class
 from cgtp_data.errors import ConfigError, MapFormatError, MissingMapError, RawDataError, SceneError
 from cgtp_data.maps.cache import ParsedMap
-from cgtp_data.maps.lane_graph import LaneGraph
 from cgtp_data.scene import DatasetName, ObjectType, Scene
 from tests.cgtp_data.datasets.argoverse.av1_files import sequence_rows, write_csv, write_fork_map
 
