@@ -4,7 +4,8 @@ The four real Argoverse 2 scenarios (``CGTP_SHARED_DATA/argoverse2``) are copied
 times each into one raw folder that both read: ``<raw>/<id>-c<k>/scenario_<id>-c<k>.parquet`` (QCNet takes the
 scenario file name from the folder name) and the map archive. Then, alternately, ``--rounds`` times:
 
-* **ours**: ``run_preprocess`` (the code of ``cgtp-preprocess --dataset argoverse2 -j 1``, ``pipelines/argoverse2.toml``,
+* **ours**: ``run_preprocess`` (the code of ``cgtp-preprocess --dataset argoverse2 -j 1``,
+  ``pipelines/argoverse2.toml``,
   every pair type) into a fresh store, in a subprocess of this interpreter;
 * **QCNet**: ``ArgoverseV2Dataset.process()`` of QCNet (``datasets/argoverse_v2_dataset.py``: pandas, the av2 map API,
   torch tensors, one pickle per scenario) into a fresh folder, in a subprocess of ``--qcnet-python``.

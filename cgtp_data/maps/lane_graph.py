@@ -99,6 +99,7 @@ class LaneGraph:
         self.unindexed_lane_ids = frozenset(unindexed_lane_ids)
         self._lanes: dict[int, LaneSegment] = {}
         self._length_cache: dict[int, float] = {}
+        centerlines: dict[int, NDArrayF64] = {}
         for lane in lanes:
             if lane.lane_id in self._lanes:
                 raise MapFormatError(f"{map_id}: duplicate lane id {lane.lane_id}")
@@ -106,7 +107,8 @@ class LaneGraph:
             if cl.ndim != 2 or cl.shape[0] < 2 or cl.shape[1] != 2:
                 raise self._degenerate(lane.lane_id, cl.shape)
             self._lanes[lane.lane_id] = lane
-        self._build_index()  # also rejects non-finite points, in one pass over the whole map
+            centerlines[lane.lane_id] = cl
+        self._build_index(centerlines)  # also rejects non-finite points, in one pass over the whole map
 
     def _degenerate(self, lane_id: int, shape: tuple[int, ...]) -> MapFormatError:
         return MapFormatError(
@@ -149,7 +151,7 @@ class LaneGraph:
         return tuple(s for s in self._lanes[lane_id].successors if s in self._lanes)
 
     # ----------------------------------------------------------------------------- index
-    def _build_index(self) -> None:
+    def _build_index(self, centerline_of: dict[int, NDArrayF64]) -> None:
         # Vectorised over all segments of the map (a per-segment Python loop cost milliseconds per
         # map, too much for Argoverse 2, where every scenario brings its own map).
         ids = self.lane_ids
@@ -162,7 +164,7 @@ class LaneGraph:
             self._set_cells(np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64))
             self._first_seg: dict[int, tuple[int, int]] = {}
             return
-        centerlines = [np.asarray(self._lanes[lid].centerline, dtype=np.float64) for lid in ids]
+        centerlines = [centerline_of[lid] for lid in ids]
         num_points = np.fromiter((len(cl) for cl in centerlines), dtype=np.int64, count=len(ids))
         points = np.concatenate(centerlines)
         finite = np.isfinite(points).all(axis=1)
@@ -206,8 +208,14 @@ class LaneGraph:
         cell's segments begin in ``_cell_segs``) rather than a dict of per-cell arrays, so building it
         costs a few vectorised passes whatever the number of cells.
         """
-        order = np.lexsort((seg, cy, cx))
-        cx, cy = cx[order], cy[order]
+        # By cell (x, then y), then segment: entries come in ascending segment order, so a stable sort on
+        # one cell key keeps them so within each cell.
+        if len(seg):
+            x0, y0 = int(cx.min()), int(cy.min())
+            order = np.argsort((cx - x0) * (int(cy.max()) - y0 + 1) + (cy - y0), kind="stable")
+            cx, cy = cx[order], cy[order]
+        else:
+            order = seg
         self._cell_segs: NDArrayI64 = seg[order]
         heads = np.flatnonzero(np.concatenate([[True], (cx[1:] != cx[:-1]) | (cy[1:] != cy[:-1])])) if len(seg) else seg
         self._cell_x: NDArrayI64 = cx[heads]

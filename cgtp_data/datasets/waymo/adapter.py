@@ -448,8 +448,8 @@ def build_lane_graph(
         lane_features = [f for f, k in zip(lane_features, keep.tolist(), strict=True) if k]
     ids = [lane_id for lane_id, _ in lane_features]
     index_of = {lane_id: k for k, lane_id in enumerate(ids)}
-    successors = [tuple(int(i) for i in lane.exit_lanes) for _, lane in lane_features]
-    predecessors = [tuple(int(i) for i in lane.entry_lanes) for _, lane in lane_features]
+    successors = [tuple(lane.exit_lanes) for _, lane in lane_features]  # repeated int64: Python ints already
+    predecessors = [tuple(lane.entry_lanes) for _, lane in lane_features]
     junction, turns, _ = lane_flags(
         points,
         counts,
