@@ -81,8 +81,13 @@ def warm(dataset: str, repeat: int) -> tuple[float, int]:
     return best, len(sources)
 
 
-def copies(dataset: str, num_copies: int, work: Path) -> tuple[float, int, float]:
-    """(scenes/s, scenes, bytes/sample) of ``run_preprocess`` -j 1 over symlinked copies of the samples."""
+def copies(dataset: str, num_copies: int, work: Path) -> tuple[float, int, float, float]:
+    """(scenes/s, scenes, bytes/sample, scenes per CPU-second) of ``run_preprocess`` -j 1 over symlinked copies.
+
+    The run is in this process (serial executor), so ``time.process_time`` over it is the CPU time of the
+    whole pipeline run (listing, reading, features, writes, journals), a figure that the other jobs of a
+    shared machine disturb less than the wall time.
+    """
     raw = work / f"{dataset}-raw"
     src = RAW[dataset]
     for k in range(num_copies):
@@ -103,8 +108,10 @@ def copies(dataset: str, num_copies: int, work: Path) -> tuple[float, int, float
                     link.rename(dst / f"{k:05d}{link.stem}.csv")
     out = work / f"{dataset}-store"
     shutil.rmtree(out, ignore_errors=True)
+    cpu = time.process_time()
     summary = run_preprocess(PreprocessRequest(config=_config(dataset), raw_dir=raw, out=out, num_workers=1))
-    return summary.scenes_per_s, summary.processed, summary.bytes_per_sample
+    cpu = time.process_time() - cpu
+    return summary.scenes_per_s, summary.processed, summary.bytes_per_sample, summary.processed / cpu
 
 
 def main() -> int:
@@ -115,15 +122,15 @@ def main() -> int:
     args = parser.parse_args()
     work = Path(tempfile.mkdtemp(prefix="cgtp-real-bench-"))
     print(f"{'dataset':>11} {'scenes':>6} {'warm ms/scene':>13} {'warm scenes/s':>13} "
-          f"{'pipeline scenes':>15} {'pipeline scenes/s':>17} {'bytes/sample':>12}")
+          f"{'pipeline scenes':>15} {'pipeline scenes/s':>17} {'scenes/CPU-s':>12} {'bytes/sample':>12}")
     try:
         for dataset in args.dataset or sorted(RAW):
             per_scene, n = warm(dataset, args.repeat)
-            rate, processed, _ = copies(dataset, args.copies, work)
+            rate, processed, _, cpu_rate = copies(dataset, args.copies, work)
             # Identical copies compress into each other: bytes/sample comes from one copy only.
-            _, _, bps = copies(dataset, 1, work / "one")
+            _, _, bps, _ = copies(dataset, 1, work / "one")
             print(f"{dataset:>11} {n:6d} {per_scene * 1e3:13.2f} {1 / per_scene:13.0f} "
-                  f"{processed:15d} {rate:17.0f} {bps:12.0f}")
+                  f"{processed:15d} {rate:17.0f} {cpu_rate:12.0f} {bps:12.0f}")
     finally:
         shutil.rmtree(work, ignore_errors=True)
     return 0
