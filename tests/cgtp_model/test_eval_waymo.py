@@ -129,8 +129,9 @@ def test_real_waymo_sample_through_preprocess_and_eval(shared_data: Path, tmp_pa
     from cgtp_data.cli import preprocess
 
     store = tmp_path / "store"
+    # Every pair type: both real pairs have a pedestrian (the shipped config keeps vehicle pairs only).
     assert preprocess.main(["--dataset", "waymo", "--raw-dir", str(shared_data / "waymo"), "--split", "val",
-                            "--out", str(store)]) in (0, 1)  # 1: the tf.Example file is not a Scenario
+                            "--pair-types", "all", "--out", str(store)]) in (0, 1)  # 1: the tf.Example file
     metrics = evaluate(Oracle(), store, InferConfig(num_pairs=6), CPU, None, progress=False).metrics
     waymo = metrics["waymo"]
     assert waymo["num_samples"] >= 1 and waymo["prediction_steps"] == 16
