@@ -21,6 +21,7 @@ from pathlib import Path
 from cgtp_data.datasets.base import AdapterOptions
 from cgtp_data.datasets.waymo import proto
 from cgtp_data.datasets.waymo.adapter import WaymoAdapter, build_lane_graph
+from cgtp_data.datasets.waymo.states import state_array_lite
 from cgtp_data.datasets.waymo.tfrecord import CRC32C_BACKEND, index_records, read_record
 from cgtp_data.errors import CgtpError
 
@@ -66,13 +67,16 @@ def main() -> None:
         except CgtpError as exc:
             print(f"{'load_scene':<22}{source.relative:<36}  fails as expected: {type(exc).__name__}")
             continue
-        scenario = proto.Scenario.FromString(data)
-        row("parse Scenario", source.relative, *_time(lambda d=data: proto.Scenario.FromString(d), args.repeat))
+        scenario = proto.ScenarioLite.FromString(data)
+        row("parse ScenarioLite", source.relative, *_time(lambda d=data: proto.ScenarioLite.FromString(d), args.repeat))
+        row("parse Scenario (full)", source.relative, *_time(lambda d=data: proto.Scenario.FromString(d), args.repeat))
+        row("states (byte scan)", source.relative,
+            *_time(lambda d=data, s=scenario: state_array_lite(d, s.tracks, len(s.timestamps_seconds)), args.repeat))
         current = int(scenario.current_time_index)
         row(
             "build_lane_graph",
             source.relative,
-            *_time(lambda s=scenario, c=current: build_lane_graph(s, c, ""), args.repeat),
+            *_time(lambda s=scenario, c=current, d=data: build_lane_graph(s, c, "", d), args.repeat),
         )
         median_s, best_s = _time(lambda s=source: adapter.load_scene(s), args.repeat)
         row("load_scene (total)", source.relative, median_s, best_s)

@@ -30,7 +30,7 @@ import zipfile
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Final
+from typing import Any, Final
 
 import numpy as np
 
@@ -207,7 +207,8 @@ def _store(path: Path, parsed: ParsedMap) -> None:
         return
     try:
         with os.fdopen(fd, "wb") as handle:
-            np.savez(handle, **graph_to_arrays(parsed))
+            arrays: dict[str, Any] = graph_to_arrays(parsed)
+            np.savez(handle, **arrays)
             handle.flush()
             os.fsync(handle.fileno())
         os.replace(tmp, path)
