@@ -47,6 +47,7 @@ from typing import Any, Final
 
 import numpy as np
 import pyarrow as pa
+import pyarrow.compute as pc
 import torch
 from torch.utils.data import IterableDataset, get_worker_info
 
@@ -312,6 +313,38 @@ def read_unit(path: str, row_group: int, lane_ids: bool = True) -> dict[str, np.
     except (pa.ArrowInvalid, KeyError) as exc:
         raise SchemaMismatchError(f"{path}: row group {row_group} lacks a column the loader needs ({exc})") from exc
     return decode_batch(table)
+
+
+def pair_type_rows(info: StoreInfo, pair_types: Sequence[str]) -> tuple[StoreInfo, dict[tuple[str, int], np.ndarray]]:
+    """Restrict a store to the pairs whose two agents' object types are both in ``pair_types``.
+
+    Reads only the nested ``agent_a.object_type`` / ``agent_b.object_type`` columns of every row group
+    (dictionary-encoded strings, a few bytes per row), never the rest of the rows.
+
+    Returns:
+        The store with its units' row counts cut to the kept rows (units with none dropped), and for each
+        kept unit ``(path, row_group)`` the (n,) int64 row indices to take from it, in store order.
+
+    Raises:
+        StoreError: no row of the store passes the filter.
+    """
+    wanted = pa.array(sorted(set(pair_types)), type=pa.string())
+    units: list[tuple[str, int, int]] = []
+    keep: dict[tuple[str, int], np.ndarray] = {}
+    columns = [f"{agent}.object_type" for agent in AGENT_COLUMNS]
+    for path, row_group, _ in info.units:
+        table = open_parquet(path).read_row_group(row_group, columns=columns)
+        ok = np.ones(table.num_rows, dtype=bool)
+        for agent in AGENT_COLUMNS:
+            types = table.column(agent).combine_chunks().field("object_type").cast(pa.string())
+            ok &= np.asarray(pc.is_in(types, value_set=wanted).fill_null(False), dtype=bool)
+        rows = np.flatnonzero(ok)
+        if rows.size:
+            units.append((path, row_group, int(rows.size)))
+            keep[(path, row_group)] = rows
+    if not units:
+        raise StoreError(f"{info.root}: no sample has both agents of the types {sorted(set(pair_types))}")
+    return StoreInfo(root=info.root, manifest=info.manifest, units=tuple(units)), keep
 
 
 def _agent_tensors(arrays: dict[str, np.ndarray], agent: str, dims: StoreDims) -> AgentBatch:
@@ -683,6 +716,8 @@ class StoreDataset(IterableDataset[PairBatch]):
         lane_ids: also read the goal lane-segment ids (needed by the CR metric, not by training).
         read_ahead: read the next row group in a background thread while the current one is collated;
             None: in DataLoader workers only (the main process stays single-threaded).
+        pair_types: keep only the samples whose two agents are of these object types (``vehicle``,
+            ``pedestrian``, ``cyclist``, ``other``); None: all. See :func:`pair_type_rows`.
     """
 
     def __init__(
@@ -698,11 +733,15 @@ class StoreDataset(IterableDataset[PairBatch]):
         limit: int | None = None,
         lane_ids: bool = True,
         read_ahead: bool | None = None,
+        pair_types: Sequence[str] | None = None,
     ) -> None:
         super().__init__()
         if batch_size < 1:
             raise ValueError(f"batch_size must be >= 1, got {batch_size}")
         self.info = open_store(store)
+        self._keep_rows: dict[tuple[str, int], np.ndarray] | None = None
+        if pair_types:
+            self.info, self._keep_rows = pair_type_rows(self.info, pair_types)
         self.batch_size = batch_size
         self.shuffle = shuffle
         self.shuffle_buffer = shuffle_buffer
@@ -768,18 +807,25 @@ class StoreDataset(IterableDataset[PairBatch]):
             else:
                 yield pack_batch(collate_arrays(_take(rows, index), self.dims))
 
+    def _read_unit(self, path: str, row_group: int) -> dict[str, np.ndarray]:
+        """One decoded unit, cut to the rows the ``pair_types`` filter keeps."""
+        arrays = read_unit(path, row_group, self.lane_ids)
+        if self._keep_rows is not None:
+            arrays = _take(arrays, self._keep_rows[(path, row_group)])
+        return arrays
+
     def _read(self, units: list[tuple[str, int, int]], read_ahead: bool) -> Iterator[dict[str, np.ndarray]]:
         """Decoded units in order; with ``read_ahead`` the next one is read in a thread meanwhile."""
         if not read_ahead or len(units) < 2:
             for path, row_group, _ in units:
-                yield read_unit(path, row_group, self.lane_ids)
+                yield self._read_unit(path, row_group)
             return
         pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="cgtp-read-ahead")
         try:
-            pending: Future[dict[str, np.ndarray]] = pool.submit(read_unit, units[0][0], units[0][1], self.lane_ids)
+            pending: Future[dict[str, np.ndarray]] = pool.submit(self._read_unit, units[0][0], units[0][1])
             for path, row_group, _ in units[1:]:
                 current = pending.result()
-                pending = pool.submit(read_unit, path, row_group, self.lane_ids)
+                pending = pool.submit(self._read_unit, path, row_group)
                 yield current
             yield pending.result()
         finally:

@@ -86,15 +86,20 @@ class LaneGraph:
     Args:
         lanes: the segments; ids must be unique and centerlines at least 2 finite points.
         map_id: a name for messages (file or city).
+        unindexed_lane_ids: lanes kept in the graph (ids, links, lengths, flags) but left out of the
+            spatial index, so that :meth:`lanes_near` never returns them: they are never start lanes
+            (e.g. bike lanes, for a scene whose pair are not cyclists).
 
     Raises:
         MapFormatError: duplicate ids or degenerate centerlines.
     """
 
-    def __init__(self, lanes: Iterable[LaneSegment], map_id: str = "") -> None:
+    def __init__(self, lanes: Iterable[LaneSegment], map_id: str = "", unindexed_lane_ids: Iterable[int] = ()) -> None:
         self.map_id = map_id
+        self.unindexed_lane_ids = frozenset(unindexed_lane_ids)
         self._lanes: dict[int, LaneSegment] = {}
         self._length_cache: dict[int, float] = {}
+        centerlines: dict[int, NDArrayF64] = {}
         for lane in lanes:
             if lane.lane_id in self._lanes:
                 raise MapFormatError(f"{map_id}: duplicate lane id {lane.lane_id}")
@@ -102,7 +107,8 @@ class LaneGraph:
             if cl.ndim != 2 or cl.shape[0] < 2 or cl.shape[1] != 2:
                 raise self._degenerate(lane.lane_id, cl.shape)
             self._lanes[lane.lane_id] = lane
-        self._build_index()  # also rejects non-finite points, in one pass over the whole map
+            centerlines[lane.lane_id] = cl
+        self._build_index(centerlines)  # also rejects non-finite points, in one pass over the whole map
 
     def _degenerate(self, lane_id: int, shape: tuple[int, ...]) -> MapFormatError:
         return MapFormatError(
@@ -145,7 +151,7 @@ class LaneGraph:
         return tuple(s for s in self._lanes[lane_id].successors if s in self._lanes)
 
     # ----------------------------------------------------------------------------- index
-    def _build_index(self) -> None:
+    def _build_index(self, centerline_of: dict[int, NDArrayF64]) -> None:
         # Vectorised over all segments of the map (a per-segment Python loop cost milliseconds per
         # map, too much for Argoverse 2, where every scenario brings its own map).
         ids = self.lane_ids
@@ -155,10 +161,10 @@ class LaneGraph:
             self._seg_end = np.zeros((0, 2))
             self._seg_lane = np.zeros(0, dtype=np.int64)
             self._seg_s0 = np.zeros(0)
-            self._cells: dict[tuple[int, int], NDArrayI64] = {}
+            self._set_cells(np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64))
             self._first_seg: dict[int, tuple[int, int]] = {}
             return
-        centerlines = [np.asarray(self._lanes[lid].centerline, dtype=np.float64) for lid in ids]
+        centerlines = [centerline_of[lid] for lid in ids]
         num_points = np.fromiter((len(cl) for cl in centerlines), dtype=np.int64, count=len(ids))
         points = np.concatenate(centerlines)
         finite = np.isfinite(points).all(axis=1)
@@ -181,31 +187,52 @@ class LaneGraph:
         lengths = np.add.reduceat(seg_len, first_seg)
         self._length_cache.update(zip(ids, lengths.tolist(), strict=True))
         self._first_seg = dict(zip(ids, zip(first_seg.tolist(), num_segs.tolist(), strict=True), strict=True))
-        # Each segment goes into every cell its bounding box touches.
+        # Each segment goes into every cell its bounding box touches (unindexed lanes' segments into none).
         lo = np.floor(np.minimum(self._seg_start, self._seg_end) / GRID_CELL_M).astype(np.int64)
         hi = np.floor(np.maximum(self._seg_start, self._seg_end) / GRID_CELL_M).astype(np.int64)
         span_y = hi[:, 1] - lo[:, 1] + 1
         cells_per_seg = (hi[:, 0] - lo[:, 0] + 1) * span_y
+        if self.unindexed_lane_ids:
+            skip = np.isin(self._index_lane_ids, np.fromiter(self.unindexed_lane_ids, dtype=np.int64))
+            cells_per_seg = np.where(skip[self._seg_lane], 0, cells_per_seg)
         seg = np.repeat(np.arange(len(lo), dtype=np.int64), cells_per_seg)
         k = np.arange(len(seg), dtype=np.int64) - np.repeat(np.cumsum(cells_per_seg) - cells_per_seg, cells_per_seg)
         cx = lo[seg, 0] + k // span_y[seg]
         cy = lo[seg, 1] + k % span_y[seg]
-        order = np.lexsort((seg, cy, cx))  # by cell, then segment index (ascending in each cell)
-        cx, cy, seg = cx[order], cy[order], seg[order]
-        new_cell = np.flatnonzero((cx[1:] != cx[:-1]) | (cy[1:] != cy[:-1])) + 1
-        heads = np.concatenate([[0], new_cell])
-        keys = zip(cx[heads].tolist(), cy[heads].tolist(), strict=True)
-        self._cells = dict(zip(keys, np.split(seg, new_cell), strict=True))
+        self._set_cells(cx, cy, seg)
+
+    def _set_cells(self, cx: NDArrayI64, cy: NDArrayI64, seg: NDArrayI64) -> None:
+        """The grid index: entries (cell, segment) sorted by cell (x, then y), then segment.
+
+        Kept as sorted arrays (``_cell_x``, ``_cell_y``: the occupied cells; ``_cell_start``: where each
+        cell's segments begin in ``_cell_segs``) rather than a dict of per-cell arrays, so building it
+        costs a few vectorised passes whatever the number of cells.
+        """
+        # By cell (x, then y), then segment: entries come in ascending segment order, so a stable sort on
+        # one cell key keeps them so within each cell.
+        if len(seg):
+            x0, y0 = int(cx.min()), int(cy.min())
+            order = np.argsort((cx - x0) * (int(cy.max()) - y0 + 1) + (cy - y0), kind="stable")
+            cx, cy = cx[order], cy[order]
+        else:
+            order = seg
+        self._cell_segs: NDArrayI64 = seg[order]
+        heads = np.flatnonzero(np.concatenate([[True], (cx[1:] != cx[:-1]) | (cy[1:] != cy[:-1])])) if len(seg) else seg
+        self._cell_x: NDArrayI64 = cx[heads]
+        self._cell_y: NDArrayI64 = cy[heads]
+        self._cell_start: NDArrayI64 = np.append(heads, len(seg)).astype(np.int64)
 
     def _segments_near(self, xy: NDArrayF64, radius_m: float) -> NDArrayI64:
         lo = np.floor((xy - radius_m) / GRID_CELL_M).astype(np.int64)
         hi = np.floor((xy + radius_m) / GRID_CELL_M).astype(np.int64)
-        found = [
-            self._cells[(cx, cy)]
-            for cx in range(lo[0], hi[0] + 1)
-            for cy in range(lo[1], hi[1] + 1)
-            if (cx, cy) in self._cells
-        ]
+        # The occupied cells in the query box: for each column cx, the run of cells with lo_y <= cy <= hi_y.
+        first = int(np.searchsorted(self._cell_x, lo[0], side="left"))
+        stop = int(np.searchsorted(self._cell_x, hi[0], side="right"))
+        found = []
+        if first < stop:
+            cell_y = self._cell_y[first:stop]
+            inside = np.flatnonzero((cell_y >= lo[1]) & (cell_y <= hi[1])) + first
+            found = [self._cell_segs[self._cell_start[c] : self._cell_start[c + 1]] for c in inside.tolist()]
         if not found:
             return np.zeros(0, dtype=np.int64)
         # A segment spanning several cells appears more than once; callers tolerate repeats.

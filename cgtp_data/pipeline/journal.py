@@ -136,6 +136,9 @@ class Journal:
         num_sources: sources in the chunk. done_keys: sources whose rows are in committed files.
         shards / error_shards: committed files of this chunk, in sequence order.
         failures: error counts by :func:`failure_category`. complete: every source is done.
+        filtered: sources among ``done_keys`` left out by the ``[pairs] types`` filter (no row anywhere).
+        map_warnings: problems the adapter tolerated in the maps this chunk used, per map file
+            (``DatasetAdapter.map_warnings``, e.g. degenerate lanes skipped).
     """
 
     chunk: int
@@ -147,6 +150,8 @@ class Journal:
     error_shards: list[ShardEntry] = field(default_factory=list)
     failures: dict[str, int] = field(default_factory=dict)
     complete: bool = False
+    filtered: int = 0
+    map_warnings: dict[str, int] = field(default_factory=dict)
 
     @property
     def num_samples(self) -> int:
@@ -198,6 +203,15 @@ def read_journals(store: StoreLike, num_chunks: int | None = None) -> list[Journ
     return sorted(out, key=lambda j: j.chunk)
 
 
+def merged_map_warnings(journals: list[Journal]) -> dict[str, int]:
+    """Map warnings of all chunks, each map file counted once (every worker reads the same files)."""
+    merged: dict[str, int] = {}
+    for journal in journals:
+        for path, count in journal.map_warnings.items():
+            merged[path] = max(merged.get(path, 0), count)
+    return dict(sorted(merged.items()))
+
+
 def refresh_manifest(store: StoreLike, complete: bool | None = None, num_chunks: int | None = None) -> Manifest:
     """Rebuild the manifest's shard lists and counts from the journals and write it (driver only)."""
     root = open_root(store)
@@ -209,6 +223,8 @@ def _write_from_journals(root: StoreRoot, manifest: Manifest, journals: list[Jou
     manifest.shards = sorted((s for j in journals for s in j.shards), key=lambda s: s.path)
     manifest.error_shards = sorted((s for j in journals for s in j.error_shards), key=lambda s: s.path)
     manifest.num_errors = sum(j.num_errors for j in journals)
+    manifest.num_filtered = sum(j.filtered for j in journals)
+    manifest.map_warnings = merged_map_warnings(journals)
     manifest.updated_utc = _utc_now()
     if complete is not None:
         manifest.complete = complete

@@ -11,7 +11,7 @@ import threading
 import time
 from collections import Counter
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -100,6 +100,8 @@ class PreprocessSummary:
         peak_rss_bytes: largest peak RSS seen among workers. complete: every source is done.
         top_errors: the most common failure reasons in the store (pattern, count, one example each).
         builtin_sample: the source was the built-in synthetic sample, not a real ``--raw-dir``.
+        filtered: store-wide sources whose pair the ``[pairs] types`` filter left out (not errors).
+        map_warnings: problems tolerated in the maps (e.g. degenerate lanes skipped), per map file.
     """
 
     store: Path | str
@@ -132,6 +134,8 @@ class PreprocessSummary:
             what = f"all {self.errors} source(s) failed" if self.errors else "no source made a sample"
             return f"no samples in the store: {what}"
         return None
+    filtered: int = 0
+    map_warnings: dict[str, int] = field(default_factory=dict)
 
     @property
     def scenes_per_s(self) -> float:
@@ -163,6 +167,11 @@ class PreprocessSummary:
             f"  samples     {self.samples} in store ({self.samples_run} written now)",
             f"  failures    {self.errors} in store ({self.errors_run} now)",
         ]
+        if self.filtered:
+            lines.insert(3, f"  filtered    {self.filtered} pairs left out by the [pairs] types filter (not errors)")
+        if self.map_warnings:
+            lines.append(f"  map warnings {sum(self.map_warnings.values())} degenerate lane(s) skipped in "
+                         f"{len(self.map_warnings)} map file(s) (named in the log)")
         for category, count in sorted(self.failures.items(), key=lambda kv: (-kv[1], kv[0])):
             lines.append(f"    {count:6d}  {category}")
         if self.top_errors:
@@ -325,6 +334,7 @@ def run_preprocess(request: PreprocessRequest, executor: Executor | None = None)
         t_obs=cfg.features.t_obs,
         t_fut=cfg.features.t_fut,
         min_history_points=cfg.features.min_history_points,
+        relation_oracle=cfg.pairs.relation_oracle,
     )
     sources = list_sources(cls(options), request.limit)
     if not sources:
@@ -397,6 +407,8 @@ def _run_locked(request: PreprocessRequest, root: StoreRoot, cls: type[DatasetAd
         complete=complete,
         top_errors=top_errors,
         builtin_sample=request.builtin_sample,
+        filtered=manifest.num_filtered,
+        map_warnings=dict(manifest.map_warnings),
     )
 
 

@@ -64,6 +64,8 @@ class Manifest:
         source_count: sources in the run's plan.
         source: where the scenes came from: ``builtin_sample`` (True for the built-in synthetic sample,
             whatever ``dataset`` says), ``raw_dir`` and ``map_dir``; empty in stores written before it existed.
+        num_filtered: sources whose pair the ``[pairs] types`` filter left out (neither a sample nor an error).
+        map_warnings: problems tolerated in the maps, per map file (e.g. degenerate lanes skipped).
     """
 
     dataset: str
@@ -82,6 +84,8 @@ class Manifest:
     complete: bool = False
     source_count: int = 0
     source: dict[str, Any] = field(default_factory=dict)
+    num_filtered: int = 0
+    map_warnings: dict[str, int] = field(default_factory=dict)
 
     @property
     def num_samples(self) -> int:

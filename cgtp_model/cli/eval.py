@@ -236,6 +236,10 @@ def summary_lines(m: dict[str, Any]) -> list[str]:
                      f"MR {_pct(jk.get('MR'))}")
     if "hidden_intention" in m:
         lines.append(hidden_intention_lines(m["hidden_intention"]))
+    for combination, sub in (m.get("by_pair_type") or {}).items():
+        js = sub.get("joint") or {}
+        lines.append(f"  {combination:<12} ({sub['num_samples']} samples) minADE {_num(js.get('minADE'), ' m')}, "
+                     f"minFDE {_num(js.get('minFDE'), ' m')}, MR {_pct(js.get('MR'))}")
     return lines
 
 

@@ -200,3 +200,60 @@ def test_adapter_built_once_per_worker(tmp_path: Path) -> None:
     assert isinstance(adapter, FakeAdapter) and adapter.maps_built == 1
     assert len(read_manifest(out).shards) == 9  # 3 chunks (64, 64, 2) of 16-row shards: 4 + 4 + 1
     assert pq.ParquetFile(out / read_manifest(out).shards[0].path).metadata.num_row_groups == 2
+
+
+@pytest.mark.integration
+def test_pair_type_filter_counts_filtered_pairs_and_resume_keeps_the_count(tmp_path: Path) -> None:
+    """Pairs of other types are counted as filtered (never errors or samples), in the summary, the manifest
+    and the journals, so that a resumed run reports the same count as one uninterrupted run."""
+    import dataclasses
+
+    from cgtp_data.config import PairConfig
+
+    raw = tmp_path / "raw"
+    peds = {i: "ped" for i in (2, 9, 30, 31, 60, 88)}
+    write_sources(raw, 100, {**peds, 40: "scene"})
+    cfg = dataclasses.replace(small_config(), pairs=PairConfig(types=("vehicle",)))
+    reference = run_preprocess(_request(raw, tmp_path / "ref", config=cfg))
+    assert (reference.samples, reference.errors, reference.filtered) == (93, 1, 6)
+    assert read_manifest(tmp_path / "ref").num_filtered == 6
+    assert "6 pairs left out" in reference.format()
+    ids = _ids(tmp_path / "ref")
+    assert not {f"s{i:05d}" for i in peds} & {i.split("#")[0] for i in ids}
+    # Crash after 45 featurized scenes (the filtered ones are never featurized), then resume.
+    out = tmp_path / "store"
+    with pytest.raises(Crash):
+        run_preprocess(_request(raw, out, config=cfg, featurize=_crashing_featurize(45)))
+    resumed = run_preprocess(_request(raw, out, config=cfg))
+    assert resumed.skipped > 0 and (resumed.samples, resumed.errors, resumed.filtered) == (93, 1, 6)
+    assert FeatureStore(out).content_hash() == FeatureStore(tmp_path / "ref").content_hash()
+    again = run_preprocess(_request(raw, out, config=cfg))
+    assert again.processed == 0 and again.filtered == 6 and read_manifest(out).num_filtered == 6
+    # No filter: the pedestrian pairs are samples.
+    everything = run_preprocess(_request(raw, tmp_path / "all"))
+    assert (everything.samples, everything.errors, everything.filtered) == (99, 1, 0)
+
+
+@pytest.mark.integration
+@pytest.mark.parametrize("jobs", [1, 2])
+def test_a_degenerate_way_skips_one_lane_not_the_city(tmp_path: Path, jobs: int) -> None:
+    """One way with a single node in the city map: every scene still makes a sample, and the skipped lane
+    is counted once in the summary and the manifest, however many workers read the map."""
+    from cgtp_data.config import default_config_path, load_preprocess_config
+    from tests.cgtp_data.store.fakes import av1_rows, write_av1_csv, write_av1_map
+
+    map_dir = tmp_path / "maps"
+    path = write_av1_map(map_dir)
+    text = path.read_text().replace("</ArgoverseVectorMap>", '<way lane_id="4242"><nd ref="0"/></way>\n'
+                                    "</ArgoverseVectorMap>")
+    path.write_text(text)
+    for i in range(130):  # 3 chunks of 64, 64, 2 sources
+        write_av1_csv(tmp_path / "data" / f"{i}.csv", av1_rows(i))
+    cfg = load_preprocess_config(default_config_path("argoverse"))
+    request = PreprocessRequest(config=cfg, raw_dir=tmp_path / "data", map_dir=map_dir, out=tmp_path / "store",
+                                num_workers=jobs)
+    summary = run_preprocess(request, JoblibExecutor(2) if jobs == 2 else SerialExecutor())
+    assert summary.errors == 0 and summary.samples == 130
+    assert summary.map_warnings == {str(path): 1}
+    assert "map warnings 1 degenerate lane(s) skipped in 1 map file(s)" in summary.format()
+    assert read_manifest(tmp_path / "store").map_warnings == summary.map_warnings

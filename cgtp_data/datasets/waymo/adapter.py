@@ -11,7 +11,6 @@ See ``docs/waymo.md`` for every rule.
 from __future__ import annotations
 
 import logging
-import math
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any, ClassVar, Final
@@ -20,22 +19,20 @@ import numpy as np
 from google.protobuf.message import DecodeError
 
 from cgtp_data.datasets.base import AdapterOptions, DatasetAdapter, SceneSource
-from cgtp_data.datasets.waymo import proto
+from cgtp_data.datasets.waymo import proto, wire
 from cgtp_data.datasets.waymo.relation import AgentPath, PairRelation, classify_pair
-from cgtp_data.datasets.waymo.states import STATE_COLUMNS, state_array, state_array_protobuf
+from cgtp_data.datasets.waymo.states import STATE_COLUMNS, state_array, state_array_lite, state_array_protobuf
 from cgtp_data.datasets.waymo.tfrecord import read_record, scan_records
 from cgtp_data.errors import MapFormatError, RawDataError, SceneError
-from cgtp_data.maps.lane_graph import LaneGraph, LaneSegment, TurnDirection
+from cgtp_data.maps.lane_graph import LaneGraph, LaneSegment
+from cgtp_data.maps.lane_topology import lane_flags
 from cgtp_data.scene import DatasetName, ObjectType, Scene, Track
-from cgtp_data.types import NDArrayBool, NDArrayF64
+from cgtp_data.types import NDArrayBool, NDArrayF64, NDArrayI64
 
 logger = logging.getLogger(__name__)
 
 TFRECORD_GLOB: Final = "*.tfrecord*"
 """Files listed under ``raw_dir`` (recursively): ``training.tfrecord-00000-of-01000`` and the like."""
-
-TURN_MIN_HEADING_CHANGE_RAD: Final = math.radians(30.0)
-"""An interpolating (junction) lane turning more than this from start to end is LEFT or RIGHT."""
 
 STEP_S: Final = 0.1
 """Waymo's sampling period (10 Hz); used only to extend timestamps past the end of a short record."""
@@ -110,13 +107,14 @@ class WaymoAdapter(DatasetAdapter):
 
 
 def parse_scenario(data: bytes, where: str) -> Any:
-    """Parse one record as a ``Scenario``; recognise the older tf.Example layout with a clear message.
+    """Parse one record as a ``proto.ScenarioLite`` (states and lane points left as bytes); recognise the
+    older tf.Example layout with a clear message.
 
     Raises:
         RawDataError: not a ``Scenario`` record.
     """
     try:
-        scenario = proto.Scenario.FromString(data)
+        scenario = proto.ScenarioLite.FromString(data)
     except DecodeError as exc:
         raise RawDataError(_not_a_scenario_message(data, where, f"protobuf: {exc}")) from exc
     if not scenario.scenario_id and len(scenario.tracks) == 0:
@@ -149,9 +147,10 @@ def _tf_example_keys(data: bytes) -> list[str]:
 def scenario_to_scene(
     scenario: Any, options: AdapterOptions, source: SceneSource, where: str, data: bytes | None = None
 ) -> Scene:
-    """Build the ``Scene`` of a parsed ``Scenario`` (the adapter's pure core).
+    """Build the ``Scene`` of a parsed ``ScenarioLite`` or ``Scenario`` (the adapter's pure core).
 
-    ``data``, the record's bytes, enables the vectorised state decoder (:mod:`.states`).
+    ``data``, the record's bytes, enables the vectorised decoders of states and lane points
+    (:mod:`.states`, :mod:`.wire`); without it (or where they decline) protobuf reads them.
 
     Raises:
         RawDataError, SceneError, MapFormatError: see :meth:`WaymoAdapter.load_scene`.
@@ -191,17 +190,17 @@ def scenario_to_scene(
     if take_times < num_steps:
         timestamps[take_times:] = timestamps[take_times - 1] + STEP_S * np.arange(1, num_steps - take_times + 1)
 
-    states = state_array(data, len(tracks_pb), num_proto_steps) if data is not None else None  # (N, S, 8)
-    if states is None:
-        states = state_array_protobuf(tracks_pb, num_proto_steps)
-    grid = np.zeros((states.shape[0], num_steps, states.shape[2]), dtype=np.float64)
-    grid[:, :take] = states[:, first : first + take]
-    valid = grid[:, :, _VALID] > 0.5
-    grid[~valid] = 0.0
-
-    tracks = _make_tracks(tracks_pb, grid, valid, t_obs)
-    agent_a, agent_b, relation, pair_extra = choose_pair(scenario, tracks, t_obs, has_future, where)
-    lane_graph = build_lane_graph(scenario, current, scene_id) if options.use_map else None
+    states = _states(scenario, data, num_proto_steps)  # (N, S, 8)
+    tracks = _make_tracks(tracks_pb, states[:, first : first + take], num_steps, t_obs)
+    order_by_future = has_future and (options.split == "train" or options.relation_oracle)
+    agent_a, agent_b, relation, pair_extra = choose_pair(
+        scenario, tracks, t_obs, has_future, where, order_by_future=order_by_future
+    )
+    # Bike lanes are start lanes only for a pair with a cyclist (then for both agents: one lane graph).
+    cyclist = ObjectType.CYCLIST in (tracks[agent_a].object_type, tracks[agent_b].object_type)
+    lane_graph = None
+    if options.use_map:
+        lane_graph = build_lane_graph(scenario, current, scene_id, data, index_bike_lanes=cyclist)
 
     extra = {
         "record": str(source.record),
@@ -228,13 +227,44 @@ def scenario_to_scene(
     )
 
 
-def _make_tracks(tracks_pb: Sequence[Any], grid: NDArrayF64, valid: NDArrayBool, t_obs: int) -> tuple[Track, ...]:
-    """The ``Track`` of every proto track from the (N, T, 8) state grid (each track's arrays are views
-    into one contiguous array per quantity)."""
-    xy = np.ascontiguousarray(grid[:, :, [_X, _Y]])
-    heading = np.ascontiguousarray(grid[:, :, _HEADING])
-    velocity = np.ascontiguousarray(grid[:, :, [_VX, _VY]])
-    boxes = _boxes(grid, valid, t_obs - 1)
+def _states(scenario: Any, data: bytes | None, num_steps: int) -> NDArrayF64:
+    """(N, S, 8) states of every track: from the record bytes when possible, else through protobuf."""
+    if data is not None:
+        lite = scenario if isinstance(scenario, proto.ScenarioLite) else proto.ScenarioLite.FromString(data)
+        states = state_array_lite(data, lite.tracks, num_steps)
+        if states is None:
+            states = state_array(data, len(lite.tracks), num_steps)
+        if states is not None:
+            return states
+    full = scenario if isinstance(scenario, proto.Scenario) else proto.Scenario.FromString(data)
+    return state_array_protobuf(full.tracks, num_steps)
+
+
+def _make_tracks(tracks_pb: Sequence[Any], window: NDArrayF64, num_steps: int, t_obs: int) -> tuple[Track, ...]:
+    """The ``Track`` of every proto track on the scene's grid of ``num_steps`` steps.
+
+    Args:
+        window: (N, take, 8) states of the grid's first ``take`` steps (the rest are invalid).
+
+    Each track's arrays are views into one contiguous array per quantity, zeros where not valid.
+    """
+    n, take = window.shape[0], window.shape[1]
+    valid = np.zeros((n, num_steps), dtype=bool)
+    valid[:, :take] = window[:, :, _VALID] > 0.5
+    observed = valid[:, :take]
+
+    def column(c: int, out: NDArrayF64) -> None:
+        out[:, :take] = np.where(observed, window[:, :, c], 0.0)
+
+    xy = np.zeros((n, num_steps, 2), dtype=np.float64)
+    velocity = np.zeros((n, num_steps, 2), dtype=np.float64)
+    heading = np.zeros((n, num_steps), dtype=np.float64)
+    column(_X, xy[:, :, 0])
+    column(_Y, xy[:, :, 1])
+    column(_VX, velocity[:, :, 0])
+    column(_VY, velocity[:, :, 1])
+    column(_HEADING, heading)
+    boxes = _boxes(window[:, :, _LENGTH], window[:, :, _WIDTH], observed, t_obs - 1)
     tracks = []
     for k, track_pb in enumerate(tracks_pb):
         type_code = int(track_pb.object_type)
@@ -253,21 +283,23 @@ def _make_tracks(tracks_pb: Sequence[Any], grid: NDArrayF64, valid: NDArrayBool,
     return tuple(tracks)
 
 
-def _boxes(grid: NDArrayF64, valid: NDArrayBool, current: int) -> list[tuple[float, float] | None]:
+def _boxes(
+    length: NDArrayF64, width: NDArrayF64, valid: NDArrayBool, current: int
+) -> list[tuple[float, float] | None]:
     """(length, width) in metres per track: at the current step, else at the nearest valid step with a
     positive size (the earlier one on a tie), else None.
 
     Args:
-        grid: (N, T, 8) state grid. valid: (N, T) bool. current: grid index of the current step.
+        length, width: (N, S) box sizes of the first S grid steps. valid: (N, S) bool.
+        current: grid index of the current step.
     """
-    length, width = grid[:, :, _LENGTH], grid[:, :, _WIDTH]
     good = valid & (length > 0) & (width > 0)
-    distance = np.where(good, np.abs(np.arange(grid.shape[1]) - current)[None, :], grid.shape[1] + 1)
+    distance = np.where(good, np.abs(np.arange(length.shape[1]) - current)[None, :], length.shape[1] + 1)
     pick = np.argmin(distance, axis=1)
-    rows = np.arange(grid.shape[0])
+    rows = np.arange(length.shape[0])
     has_box: NDArrayBool = np.asarray(good.any(axis=1), dtype=bool)
-    chosen_l, chosen_w = length[rows, pick], width[rows, pick]
-    return [(float(chosen_l[k]), float(chosen_w[k])) if has_box[k] else None for k in range(grid.shape[0])]
+    chosen_l, chosen_w = length[rows, pick].tolist(), width[rows, pick].tolist()
+    return [(chosen_l[k], chosen_w[k]) if has_box[k] else None for k in range(length.shape[0])]
 
 
 def _track_id_at(tracks: Sequence[Track], index: int) -> str:
@@ -276,17 +308,34 @@ def _track_id_at(tracks: Sequence[Track], index: int) -> str:
 
 # ---------------------------------------------------------------------------------- pair
 def choose_pair(
-    scenario: Any, tracks: Sequence[Track], t_obs: int, has_future: bool, where: str
+    scenario: Any,
+    tracks: Sequence[Track],
+    t_obs: int,
+    has_future: bool,
+    where: str,
+    order_by_future: bool | None = None,
 ) -> tuple[int, int, str | None, dict[str, str]]:
     """``(agent_a, agent_b, relation, extra)``: indices into ``tracks`` and the relation label.
 
-    With exactly 2 ``objects_of_interest``: A = influencer, B = reactor, relation for the first
-    object of interest. Otherwise A = first of ``tracks_to_predict``, B = the SDC (or, if that
-    is A, the next track to predict) and no relation.
+    With exactly 2 ``objects_of_interest``: A = influencer, B = reactor. The *order* comes from the
+    influencer rule on the futures when ``order_by_future`` (training labels, or the validation
+    oracle), else from the rule on the observed window alone (validation and test by default: the
+    order is a model input there and must not read the future). The *relation label*, stated for the
+    first object of interest, comes from the futures whenever the scene has them (a label, like the
+    future positions; it names no role, so it does not tell which agent is A), else from the observed
+    window. Otherwise A = first of ``tracks_to_predict``, B = the SDC (or, if that is A, the next track
+    to predict) and no relation.
+
+    Args:
+        order_by_future: None: the same as ``has_future`` (the rule of training scenes).
 
     Raises:
         SceneError: an id or index that names no track, or no second agent.
     """
+    if order_by_future is None:
+        order_by_future = has_future
+    if order_by_future and not has_future:
+        raise ValueError("order_by_future needs a scene with a future")
     index_of_id = {int(t.track_id): k for k, t in enumerate(tracks)}
     interest = [int(i) for i in scenario.objects_of_interest]
     if len(interest) == 2 and interest[0] != interest[1]:
@@ -294,16 +343,18 @@ def choose_pair(
         if missing:
             raise SceneError(f"{where}: objects_of_interest id {missing[0]} is not a track id")
         k1, k2 = index_of_id[interest[0]], index_of_id[interest[1]]
-        rel = pair_relation(tracks[k1], tracks[k2], t_obs, has_future)
-        influencer, reactor = (k1, k2) if rel.influencer == 0 else (k2, k1)
+        label = pair_relation(tracks[k1], tracks[k2], t_obs, has_future)
+        order = label if order_by_future == has_future else pair_relation(tracks[k1], tracks[k2], t_obs, False)
+        influencer, reactor = (k1, k2) if order.influencer == 0 else (k2, k1)
         extra = {
             "pair_rule": "objects_of_interest",
             "objects_of_interest": f"{interest[0]},{interest[1]}",
+            "pair_order_window": "future" if order_by_future else "observed",
             "relation_window": "future" if has_future else "observed",
-            "conflict_steps": "" if rel.step_1 is None else f"{rel.step_1},{rel.step_2}",
-            "pair_distance_m": f"{rel.distance_m:.3f}",
+            "conflict_steps": "" if label.step_1 is None else f"{label.step_1},{label.step_2}",
+            "pair_distance_m": f"{label.distance_m:.3f}",
         }
-        return influencer, reactor, rel.relation, extra
+        return influencer, reactor, label.relation, extra
     if len(interest) not in (0, 2):
         logger.debug("%s: %d objects_of_interest; using tracks_to_predict and the SDC", where, len(interest))
     predict = [int(r.track_index) for r in scenario.tracks_to_predict]
@@ -345,70 +396,118 @@ def _agent_path(track: Track, window: slice) -> AgentPath:
 
 
 # ---------------------------------------------------------------------------------- map
-def build_lane_graph(scenario: Any, current: int, map_id: str) -> LaneGraph:
+_MAP_POINT_FIELDS: Final = {
+    1: ("x", wire.WIRE_FIXED64, "<f8"),
+    2: ("y", wire.WIRE_FIXED64, "<f8"),
+    3: ("z", wire.WIRE_FIXED64, "<f8"),
+}
+_POLYLINE_TAG: Final = 0x42
+"""Tag byte of ``LaneCenter.polyline`` (field 8, length-delimited)."""
+
+
+def build_lane_graph(
+    scenario: Any, current: int, map_id: str, data: bytes | None = None, index_bike_lanes: bool = True
+) -> LaneGraph:
     """The ``LaneGraph`` of a scenario's ``LaneCenter`` features.
 
     ``exit_lanes`` are successors, ``entry_lanes`` predecessors, the first left / right neighbour
-    is kept. ``is_intersection`` is the proto's ``interpolating`` flag; such a lane turning more
-    than 30 degrees is LEFT / RIGHT. ``has_traffic_control``: named by a stop sign, or by a traffic
-    signal state at any step up to the current one. Lanes with fewer than 2 points are dropped.
+    is kept. ``is_intersection`` and ``turn_direction`` are derived from the geometry and the links
+    (:mod:`cgtp_data.maps.lane_topology`: lanes crossing other lanes, their fork / merge siblings, sharp
+    corners; a junction lane turning more than 30 degrees is LEFT / RIGHT); the proto's
+    ``interpolating`` flag is not an intersection flag and is not used. ``has_traffic_control``: named
+    by a stop sign, or by a traffic signal state at any step up to the current one. Lanes with fewer
+    than 2 points are dropped. Bike lanes (``TYPE_BIKE_LANE``) stay in the graph, but with
+    ``index_bike_lanes=False`` they are left out of its spatial index, so they are never start lanes.
+
+    Args:
+        scenario: a parsed ``proto.ScenarioLite`` (fast: the points are read from ``data``) or
+            ``proto.Scenario``.
+        data: the record's bytes (needed for the fast path of a ``ScenarioLite``).
 
     Raises:
         MapFormatError: duplicate lane ids.
     """
     controlled: set[int] = set()
+    lane_features = []
     for feature in scenario.map_features:
-        if feature.WhichOneof("feature_data") == "stop_sign":
+        kind = feature.WhichOneof("feature_data")
+        if kind == "lane":
+            lane_features.append((int(feature.id), feature.lane))
+        elif kind == "stop_sign":
             controlled.update(int(i) for i in feature.stop_sign.lane)
     for step in scenario.dynamic_map_states[: current + 1]:
         controlled.update(int(s.lane) for s in step.lane_states)
 
-    lanes: list[LaneSegment] = []
-    dropped = 0
-    for feature in scenario.map_features:
-        if feature.WhichOneof("feature_data") != "lane":
-            continue
-        lane = feature.lane
-        polyline = np.asarray([(p.x, p.y) for p in lane.polyline], dtype=np.float64).reshape(-1, 2)
-        if polyline.shape[0] < 2:
-            dropped += 1
-            continue
-        lane_id = int(feature.id)
-        interpolating = bool(lane.interpolating)
-        lanes.append(
-            LaneSegment(
-                lane_id=lane_id,
-                centerline=polyline,
-                successors=tuple(int(i) for i in lane.exit_lanes),
-                predecessors=tuple(int(i) for i in lane.entry_lanes),
-                left_neighbor=int(lane.left_neighbors[0].feature_id) if len(lane.left_neighbors) else None,
-                right_neighbor=int(lane.right_neighbors[0].feature_id) if len(lane.right_neighbors) else None,
-                is_intersection=interpolating,
-                has_traffic_control=lane_id in controlled,
-                turn_direction=turn_direction(polyline) if interpolating else TurnDirection.NONE,
-            )
+    counts = np.fromiter((len(lane.polyline) for _, lane in lane_features), dtype=np.int64, count=len(lane_features))
+    points = _lane_points(scenario, [lane for _, lane in lane_features], counts, data)
+    keep = counts >= 2
+    if not keep.all():
+        logger.debug("%s: dropped %d lanes with fewer than 2 points", map_id, int((~keep).sum()))
+        point_keep = np.repeat(keep, counts)
+        points, counts = points[point_keep], counts[keep]
+        lane_features = [f for f, k in zip(lane_features, keep.tolist(), strict=True) if k]
+    ids = [lane_id for lane_id, _ in lane_features]
+    index_of = {lane_id: k for k, lane_id in enumerate(ids)}
+    successors = [tuple(lane.exit_lanes) for _, lane in lane_features]  # repeated int64: Python ints already
+    predecessors = [tuple(lane.entry_lanes) for _, lane in lane_features]
+    junction, turns, _ = lane_flags(
+        points,
+        counts,
+        [[index_of[i] for i in pred if i in index_of] for pred in predecessors],
+        [[index_of[i] for i in succ if i in index_of] for succ in successors],
+    )
+    ends = np.cumsum(counts)
+    starts = (ends - counts).tolist()
+    lanes = [
+        LaneSegment(
+            lane_id=lane_id,
+            centerline=points[start:stop],
+            successors=succ,
+            predecessors=pred,
+            left_neighbor=int(lane.left_neighbors[0].feature_id) if len(lane.left_neighbors) else None,
+            right_neighbor=int(lane.right_neighbors[0].feature_id) if len(lane.right_neighbors) else None,
+            is_intersection=inter,
+            has_traffic_control=lane_id in controlled,
+            turn_direction=turn,
         )
-    if dropped:
-        logger.debug("%s: dropped %d lanes with fewer than 2 points", map_id, dropped)
+        for (lane_id, lane), start, stop, succ, pred, inter, turn in zip(
+            lane_features, starts, ends.tolist(), successors, predecessors, junction.tolist(), turns, strict=True
+        )
+    ]
+    bike = () if index_bike_lanes else [i for i, lane in lane_features if int(lane.type) == proto.LANE_TYPE_BIKE]
     try:
-        return LaneGraph(lanes, map_id=map_id)
+        return LaneGraph(lanes, map_id=map_id, unindexed_lane_ids=bike)
     except MapFormatError as exc:
         raise MapFormatError(f"scenario {map_id}: {exc}") from exc
 
 
-def turn_direction(polyline: NDArrayF64) -> TurnDirection:
-    """LEFT / RIGHT when the centerline's heading turns by more than 30 degrees, counter-clockwise positive.
+def _lane_points(scenario: Any, lanes: Sequence[Any], counts: NDArrayI64, data: bytes | None) -> NDArrayF64:
+    """(sum(counts), 2) float64 (x, y) of every lane's polyline, lanes in order.
 
-    The turn is the sum of the wrapped heading changes between consecutive segments longer than 1 cm.
+    A ``ScenarioLite`` with the record's bytes: read straight from the bytes (:mod:`.wire`); otherwise, or
+    when that declines, point by point through protobuf.
     """
-    d = np.diff(polyline, axis=0)
-    seg = d[np.hypot(d[:, 0], d[:, 1]) > 0.01]
-    if seg.shape[0] < 2:
-        return TurnDirection.NONE
-    heading = np.arctan2(seg[:, 1], seg[:, 0])
-    change = float(np.sum((np.diff(heading) + np.pi) % (2 * np.pi) - np.pi))
-    if change > TURN_MIN_HEADING_CHANGE_RAD:
-        return TurnDirection.LEFT
-    if change < -TURN_MIN_HEADING_CHANGE_RAD:
-        return TurnDirection.RIGHT
-    return TurnDirection.NONE
+    lite = isinstance(scenario, proto.ScenarioLite)
+    if lite and data is not None:
+        with_points = [lane for lane, n in zip(lanes, counts.tolist(), strict=True) if n]
+        firsts = [lane.polyline[0] for lane in with_points]
+        lasts = [lane.polyline[-1] for lane in with_points]
+        layouts = wire.sample_layouts([*firsts, *lasts], _MAP_POINT_FIELDS)
+        found = None
+        if layouts:
+            found = wire.find_records(data, _POLYLINE_TAG, layouts, counts.tolist(), firsts, lasts[-1])
+        if found is not None and all({"x", "y"} <= set(layout.fields) for layout in layouts or []):
+            pos, which = found
+            out = np.empty((len(pos), 2), dtype=np.float64)
+            for k, layout in enumerate(layouts or []):
+                members = np.flatnonzero(which == k) if len(layouts or []) > 1 else slice(None)
+                for column, name in enumerate(("x", "y")):
+                    offset, _, fmt = layout.fields[name]
+                    out[members, column] = wire.gather(data, pos[members] + offset + 1, fmt)
+            return out
+    if lite:
+        decoded = (proto.MapPoint.FromString(b) for lane in lanes for b in lane.polyline)
+        coords = [(p.x, p.y) for p in decoded]
+    else:
+        coords = [(p.x, p.y) for lane in lanes for p in lane.polyline]
+    return np.asarray(coords, dtype=np.float64).reshape(-1, 2)
