@@ -131,7 +131,11 @@ class PreprocessSummary:
         """Why the run counts as failed (exit 1), or None: a store with no sample, however it came about
         (every source failed, or every sample was dropped)."""
         if self.samples == 0:
-            what = f"all {self.errors} source(s) failed" if self.errors else "no source made a sample"
+            parts = [f"{self.errors} source(s) failed"] if self.errors else []
+            if self.filtered:
+                parts.append(f"{self.filtered} pair(s) left out by the pair-type filter ([pairs] types, "
+                             "--pair-types)")
+            what = " and ".join(parts) if parts else "no source made a sample"
             return f"no samples in the store: {what}"
         return None
     filtered: int = 0

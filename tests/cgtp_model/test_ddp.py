@@ -81,8 +81,8 @@ def _rank(rank: int, world: int, port: int, store: str, out: str, config_path: s
     real = train_module._batches
     seen: list[str] = []
 
-    def recording(loader, skip):  # type: ignore[no-untyped-def]
-        for i, batch in real(loader, skip):
+    def recording(loader, skip, stop=None):  # type: ignore[no-untyped-def]
+        for i, batch in real(loader, skip, stop):
             seen.extend(batch.sample_id)
             yield i, batch
 
@@ -142,7 +142,7 @@ def test_two_ranks_equal_one_process_at_twice_the_batch(setup: dict[str, Path], 
 
 
 def _initial_weights(config):  # type: ignore[no-untyped-def]
-    from cgtp_model.model import build_model
+    from cgtp_model.registry import build_model
     from cgtp_model.train import seed_everything
 
     seed_everything(config.train.seed)

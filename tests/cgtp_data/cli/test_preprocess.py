@@ -156,8 +156,10 @@ def test_pair_types_flag_overrides_the_config_and_is_hashed(shared_data: Path, t
                                                             capsys: pytest.CaptureFixture[str]) -> None:
     raw = shared_data / "waymo"
     base = ["--dataset", "waymo", "--raw-dir", str(raw), "--no-progress"]
-    assert main([*base, "--out", str(tmp_path / "v")]) == 0  # default: vehicle pairs only
-    assert "filtered    2 pairs left out" in capsys.readouterr().out
+    # default: vehicle pairs only. Both real pairs are pedestrian-vehicle, so nothing is written: exit 1.
+    assert main([*base, "--out", str(tmp_path / "v")]) == 1
+    captured = capsys.readouterr()
+    assert "filtered    2 pairs left out" in captured.out and "left out by the pair-type filter" in captured.err
     manifest = read_manifest(tmp_path / "v")
     assert manifest.num_filtered == 2 and manifest.num_samples == 0 and manifest.config["pairs"]["types"] == ["vehicle"]
     assert main([*base, "--out", str(tmp_path / "all"), "--pair-types", "all"]) == 0
