@@ -56,7 +56,8 @@ class Run:
 
     @property
     def name(self) -> str:
-        return f"{self.row}-s{self.seed}"
+        """A file name: the row without slashes or spaces, and the seed."""
+        return f"{self.row.replace('/', '-').replace(' ', '_')}-s{self.seed}"
 
 
 RUNS: tuple[Run, ...] = (
