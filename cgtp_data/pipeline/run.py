@@ -131,7 +131,7 @@ class PreprocessSummary:
         """Why the run counts as failed (exit 1), or None: a store with no sample, however it came about
         (every source failed, or every sample was dropped)."""
         if self.samples == 0:
-            parts = [f"{self.errors} source(s) failed"] if self.errors else []
+            parts = [f"{'all ' if not self.filtered else ''}{self.errors} source(s) failed"] if self.errors else []
             if self.filtered:
                 parts.append(f"{self.filtered} pair(s) left out by the pair-type filter ([pairs] types, "
                              "--pair-types)")

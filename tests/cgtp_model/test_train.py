@@ -39,6 +39,20 @@ def reference_run(tiny_store: Path, tmp_path_factory: pytest.TempPathFactory) ->
     return out
 
 
+@pytest.fixture(scope="module")
+def cli_reference_run(tiny_store: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The uninterrupted run of the subprocess tests, in a subprocess too: a fresh process like theirs, so no
+    state an earlier test left in this one (threads, allocator, library flags) can tell the two apart."""
+    root = tmp_path_factory.mktemp("cliref")
+    cfg = root / "fast.toml"
+    cfg.write_text("[train]\nepochs = 2\nbatch_size = 8\nshuffle_buffer = 16\nseed = 1\n")
+    done = subprocess.run([sys.executable, "-m", "cgtp_model.cli.train", "--shards", str(tiny_store), "--config",
+                           str(cfg), "--out", str(root / "run"), "--no-progress", "--limit-row-groups", "4"],
+                          capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    return root / "run"
+
+
 @pytest.mark.integration
 def test_seeded_runs_are_identical(tiny_store: Path, reference_run: Path, tmp_path: Path) -> None:
     train(TrainRequest(shards=tiny_store, out_dir=tmp_path, config=FAST, progress=False, limit_units=4))
@@ -116,7 +130,7 @@ def test_cli_usage_errors() -> None:
 
 
 @pytest.mark.slow
-def test_resume_after_a_real_kill(tiny_store: Path, reference_run: Path, tmp_path: Path) -> None:
+def test_resume_after_a_real_kill(tiny_store: Path, cli_reference_run: Path, tmp_path: Path) -> None:
     cfg = tmp_path / "fast.toml"
     cfg.write_text("[train]\nepochs = 2\nbatch_size = 8\nshuffle_buffer = 16\nseed = 1\n")
     args = [sys.executable, "-c", "import sys; from cgtp_model.cli.train import main; sys.exit(main())",
@@ -133,7 +147,7 @@ def test_resume_after_a_real_kill(tiny_store: Path, reference_run: Path, tmp_pat
     # save_every_steps is part of the config; resume with the same config (the kill came mid-run).
     done = subprocess.run([*args, "--save-every-steps", "1", "--resume"], capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stderr
-    ref = load_checkpoint(reference_run / "checkpoints" / "last.pt")["model"]
+    ref = load_checkpoint(cli_reference_run / "checkpoints" / "last.pt")["model"]
     assert _same(ref, _weights(tmp_path))
 
 
@@ -145,7 +159,7 @@ def test_resume_after_a_real_kill(tiny_store: Path, reference_run: Path, tmp_pat
     (signal.SIGINT, 130, "1"),  # Ctrl-C at a terminal reaches the DataLoader worker too (the process group)
 ], ids=["sigint", "sigterm", "ctrl-c-with-a-loader-worker"])
 def test_a_signal_saves_a_resumable_checkpoint_and_says_how_to_resume(
-        tiny_store: Path, reference_run: Path, tmp_path: Path, signum: int, code: int, jobs: str) -> None:
+        tiny_store: Path, cli_reference_run: Path, tmp_path: Path, signum: int, code: int, jobs: str) -> None:
     """A real signal mid-epoch, with the default save policy (epoch ends only): last.pt inside the epoch,
     one line naming the resume command, exit 130 / 143; running that command ends where an uninterrupted run does."""
     cfg = tmp_path / "fast.toml"
@@ -162,7 +176,10 @@ def test_a_signal_saves_a_resumable_checkpoint_and_says_how_to_resume(
     if jobs == "0":
         os.kill(proc.pid, signum)
     else:
-        time.sleep(1.0)  # let the loader start its worker (not a timing measurement: any delay works)
+        # Wait for the loader's worker process (started with the first epoch), then signal the whole group.
+        children = Path(f"/proc/{proc.pid}/task/{proc.pid}/children")
+        while proc.poll() is None and time.monotonic() < deadline and not children.read_text().split():
+            time.sleep(0.005)
         os.killpg(proc.pid, signum)
     out, err = proc.communicate(timeout=300)
     assert proc.returncode == code, err
@@ -183,5 +200,5 @@ def test_a_signal_saves_a_resumable_checkpoint_and_says_how_to_resume(
     done = subprocess.run([*head, *argv[1:]], capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stderr
     if jobs == "0":  # the reference run loaded in the main process (num_workers is part of the config)
-        assert _same(_weights(reference_run), _weights(run))
+        assert _same(_weights(cli_reference_run), _weights(run))
     assert len((run / "metrics.csv").read_text().strip().splitlines()) == 1 + FAST.train.epochs
