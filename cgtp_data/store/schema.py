@@ -35,6 +35,7 @@ import pyarrow as pa
 import pyarrow.compute as pc
 
 from cgtp_data.errors import SchemaMismatchError
+from cgtp_data.store.arrow_buffers import bool_array, leaf_array, numpy_view
 from cgtp_data.types import NDArrayBool, NDArrayF32, NDArrayF64, NDArrayI64, NDArrayU8
 
 SCHEMA_VERSION: Final = 2
@@ -335,21 +336,33 @@ class Sample:
     mode_endpoint_xy: NDArrayF32 | None = None
 
 
-def _fixed_array(values: np.ndarray, arrow_type: pa.DataType, n: int) -> pa.Array:
-    """Wrap stacked numpy values (n, *shape) into nested FixedSizeList arrays of ``arrow_type``."""
+def _fixed_shape(arrow_type: pa.DataType) -> tuple[tuple[int, ...], pa.DataType]:
+    """(shape, leaf type) of a nested fixed-size list type, outermost dimension first."""
+    shape = []
     leaf = arrow_type
     while pa.types.is_fixed_size_list(leaf):
+        shape.append(leaf.list_size)
         leaf = leaf.value_type
-    flat: pa.Array = pa.array(np.ascontiguousarray(values).reshape(-1), type=leaf)
-    sizes = []
-    t = arrow_type
-    while pa.types.is_fixed_size_list(t):
-        sizes.append(t.list_size)
-        t = t.value_type
-    for size in reversed(sizes):
-        flat = pa.FixedSizeListArray.from_arrays(flat, size)
-    if len(flat) != n:
-        raise SchemaMismatchError(f"array of {len(flat)} rows where {n} were expected ({arrow_type})")
+    return tuple(shape), leaf
+
+
+def _fixed_array(values: np.ndarray, arrow_type: pa.DataType, n: int, valid: np.ndarray | None = None) -> pa.Array:
+    """Wrap stacked numpy values (n, *shape) into nested FixedSizeList arrays of ``arrow_type``.
+
+    ``valid`` (n,) bool marks null rows (their values are ignored). Built from buffers
+    (:mod:`cgtp_data.store.arrow_buffers`), never through ``pa.array``.
+
+    Raises:
+        SchemaMismatchError: ``values`` is not of shape (n, *shape of arrow_type).
+    """
+    shape, leaf = _fixed_shape(arrow_type)
+    if values.shape != (n, *shape):
+        raise SchemaMismatchError(f"array of shape {values.shape} where {(n, *shape)} was expected ({arrow_type})")
+    flat = leaf_array(values, leaf)
+    for depth, size in enumerate(reversed(shape)):
+        outer = depth == len(shape) - 1
+        mask = None if (valid is None or not outer) else bool_array(~np.asarray(valid, dtype=bool))
+        flat = pa.FixedSizeListArray.from_arrays(flat, size, mask=mask)
     return flat
 
 
@@ -360,17 +373,40 @@ def _agent_struct_array(agents: Sequence[AgentFeatures], struct_type: pa.StructT
         name = f.name
         values = [getattr(a, name) for a in agents]
         if pa.types.is_fixed_size_list(f.type):
-            if name == "agent_track_ids":
-                stacked = np.array([list(v) for v in values], dtype=object)
-            else:
-                stacked = np.stack(values)
+            try:
+                if name == "agent_track_ids":
+                    stacked = np.empty((n, len(values[0]) if n else 0), dtype=object)
+                    stacked[:] = [list(v) for v in values]
+                else:
+                    stacked = np.stack(values)
+            except ValueError as exc:
+                raise SchemaMismatchError(f"field {name}: values of different shapes: {exc}") from exc
             try:
                 children.append(_fixed_array(stacked, f.type, n))
-            except (ValueError, pa.ArrowInvalid) as exc:
-                raise SchemaMismatchError(f"field {name}: values of shape {stacked.shape} do not fit {f.type}") from exc
+            except SchemaMismatchError as exc:
+                raise SchemaMismatchError(f"field {name}: {exc}") from exc
         else:
-            children.append(pa.array(values, type=f.type))
+            children.append(_scalar_column(values, f.type, name))
     return pa.StructArray.from_arrays(children, fields=list(struct_type))
+
+
+def _scalar_column(values: Sequence[object], arrow_type: pa.DataType, name: str) -> pa.Array:
+    """A column of scalars (str, bool, number; None for null) of ``arrow_type``."""
+    try:
+        if pa.types.is_string(arrow_type) or pa.types.is_dictionary(arrow_type):
+            return leaf_array(values, arrow_type)
+        valid = np.fromiter((v is not None for v in values), dtype=bool, count=len(values))
+        present = [v for v in values if v is not None]
+        boolean = pa.types.is_boolean(arrow_type)
+        if boolean and not all(isinstance(v, bool | np.bool_) for v in present):
+            raise SchemaMismatchError(f"booleans expected, got {sorted({type(v).__name__ for v in present})}")
+        if not boolean and not all(isinstance(v, int | float | np.number) for v in present):
+            raise SchemaMismatchError(f"numbers expected, got {sorted({type(v).__name__ for v in present})}")
+        filler = False if boolean else 0
+        filled = values if valid.all() else [filler if v is None else v for v in values]
+        return leaf_array(np.asarray(filled), arrow_type, None if valid.all() else valid)
+    except (SchemaMismatchError, TypeError, ValueError) as exc:
+        raise SchemaMismatchError(f"field {name}: values do not fit {arrow_type}: {exc}") from exc
 
 
 def samples_to_record_batch(samples: Sequence[Sample], schema: pa.Schema) -> pa.RecordBatch:
@@ -379,18 +415,24 @@ def samples_to_record_batch(samples: Sequence[Sample], schema: pa.Schema) -> pa.
     Raises:
         SchemaMismatchError: a field whose shape does not fit the store's dims.
     """
+    n = len(samples)
     columns = []
     for f in schema:
         if f.name in AGENT_COLUMNS:
             columns.append(_agent_struct_array([getattr(s, f.name) for s in samples], f.type))
         elif pa.types.is_fixed_size_list(f.type):  # nullable fixed-shape label (mode_endpoint_xy)
             values = [getattr(s, f.name) for s in samples]
+            shape, _ = _fixed_shape(f.type)
+            valid = np.fromiter((v is not None for v in values), dtype=bool, count=n)
             try:
-                columns.append(pa.array([None if v is None else np.asarray(v).tolist() for v in values], type=f.type))
-            except (ValueError, pa.ArrowInvalid) as exc:
-                raise SchemaMismatchError(f"field {f.name}: values do not fit {f.type}") from exc
+                stacked = np.stack([np.zeros(shape) if v is None else np.asarray(v) for v in values]) if n else (
+                    np.zeros((0, *shape))
+                )
+                columns.append(_fixed_array(stacked, f.type, n, None if valid.all() else valid))
+            except (ValueError, SchemaMismatchError) as exc:
+                raise SchemaMismatchError(f"field {f.name}: values do not fit {f.type}: {exc}") from exc
         else:
-            columns.append(pa.array([getattr(s, f.name) for s in samples], type=f.type))
+            columns.append(_scalar_column([getattr(s, f.name) for s in samples], f.type, f.name))
     return pa.RecordBatch.from_arrays(columns, schema=schema)
 
 
@@ -410,9 +452,8 @@ def _column_numpy(arr: pa.Array) -> np.ndarray:
         flat = flat.flatten()
     if pa.types.is_dictionary(flat.type):
         flat = flat.cast(flat.type.value_type)
-    zero_copy = pa.types.is_floating(flat.type) or pa.types.is_integer(flat.type)
-    values = flat.to_numpy(zero_copy_only=False) if not zero_copy or flat.null_count else flat.to_numpy()
-    return np.asarray(values).reshape(shape)
+    # numpy_view: numbers and booleans without nulls straight from the buffers (no pandas import).
+    return np.asarray(numpy_view(flat)).reshape(shape)
 
 
 def _nan_like(t: pa.DataType) -> pa.Scalar:

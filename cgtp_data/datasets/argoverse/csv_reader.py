@@ -23,6 +23,7 @@ import pyarrow.compute as pc
 import pyarrow.csv as pacsv
 
 from cgtp_data.errors import RawDataError, SceneError
+from cgtp_data.store.arrow_buffers import numpy_view
 from cgtp_data.types import NDArrayBool, NDArrayF64, NDArrayI64
 
 COL_TIMESTAMP: Final = "TIMESTAMP"
@@ -258,7 +259,7 @@ def _time_grid(timestamps: NDArrayF64) -> tuple[NDArrayF64, NDArrayI64]:
 def _finite_column(table: pa.Table, name: str, data: bytes, path: Path) -> NDArrayF64:
     """(R,) float64 values of a numeric column; null (empty, ``NaN``) and +-inf are errors."""
     column = table.column(name)
-    values = np.asarray(column.to_numpy(), dtype=np.float64)  # nulls become NaN
+    values = np.asarray(numpy_view(column), dtype=np.float64)  # nulls become NaN
     finite = np.isfinite(values)
     if not finite.all():
         row = int(np.argmin(finite))
@@ -272,7 +273,7 @@ def _dictionary(column: pa.ChunkedArray) -> tuple[NDArrayI64, list[str]]:
         encoded = column.chunk(0)
     else:  # a file larger than one read block: chunks have their own dictionaries
         encoded = pc.dictionary_encode(column.cast(pa.string())).combine_chunks()
-    codes = np.asarray(encoded.indices.to_numpy(zero_copy_only=False), dtype=np.int64)
+    codes = np.asarray(numpy_view(encoded), dtype=np.int64)
     values: list[str] = encoded.dictionary.to_pylist()
     if len(set(values)) != len(values):  # defensive: keep one code per distinct value
         first = {v: values.index(v) for v in values}

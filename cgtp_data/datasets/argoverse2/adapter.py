@@ -28,6 +28,7 @@ from cgtp_data.datasets.argoverse2.map_json import read_map_json
 from cgtp_data.datasets.base import DatasetAdapter, SceneSource
 from cgtp_data.errors import MissingMapError, RawDataError, SceneError
 from cgtp_data.maps.lane_graph import LaneGraph
+from cgtp_data.store.arrow_buffers import numpy_view
 from cgtp_data.scene import DatasetName, ObjectType, Scene, Track
 from cgtp_data.types import NDArrayF64
 
@@ -119,7 +120,7 @@ class Argoverse2Adapter(DatasetAdapter):
         city = _constant_string(table, "city", name)
         start_ns = table.column("start_timestamp")[0].as_py()
 
-        timestep = table.column("timestep").to_numpy()
+        timestep = numpy_view(table.column("timestep"))
         if timestep.size and int(timestep.min()) < 0:
             raise RawDataError(f"{name}: negative timestep {int(timestep.min())} in column 'timestep'")
         has_future_rows = bool(timestep.size) and int(timestep.max()) >= t_obs
@@ -132,11 +133,11 @@ class Argoverse2Adapter(DatasetAdapter):
 
         track_codes, track_names = _dictionary(table.column("track_id"))
         type_codes, type_names = _dictionary(table.column("object_type"))
-        px = table.column("position_x").to_numpy()
-        py = table.column("position_y").to_numpy()
-        heading = table.column("heading").to_numpy()
-        vx = table.column("velocity_x").to_numpy()
-        vy = table.column("velocity_y").to_numpy()
+        px = numpy_view(table.column("position_x"))
+        py = numpy_view(table.column("position_y"))
+        heading = numpy_view(table.column("heading"))
+        vx = numpy_view(table.column("velocity_x"))
+        vy = numpy_view(table.column("velocity_y"))
         if not all_in_grid:
             track_codes, type_codes, timestep = track_codes[in_grid], type_codes[in_grid], timestep[in_grid]
             px, py, heading, vx, vy = px[in_grid], py[in_grid], heading[in_grid], vx[in_grid], vy[in_grid]
@@ -262,7 +263,7 @@ def _dictionary(column: pa.ChunkedArray) -> tuple[np.ndarray, list[str]]:
     array = column.combine_chunks() if column.num_chunks != 1 else column.chunk(0)
     if not pa.types.is_dictionary(array.type):
         array = array.dictionary_encode()
-    return array.indices.to_numpy(), [str(v) for v in array.dictionary.to_pylist()]
+    return numpy_view(array), [str(v) for v in array.dictionary.to_pylist()]
 
 
 def _constant_string(table: pa.Table, column: str, name: str) -> str:
