@@ -6,7 +6,9 @@ out); ``run_chunk`` drives it over a chunk, writes shards and error rows, and jo
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
+import gc
 import logging
 import math
 import os
@@ -15,7 +17,7 @@ import threading
 import time
 import traceback
 from collections import Counter
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from typing import Final
 
@@ -381,6 +383,28 @@ def _staged(task: ChunkTask) -> tuple[AdapterOptions, tuple[SceneSource, ...]]:
     return options, sources
 
 
+CHUNK_GC_THRESHOLDS: Final = (50_000, 50, 100)
+"""Collector thresholds (generation 0, 1, 2) while a chunk runs; the process's own are restored after."""
+
+
+@contextlib.contextmanager
+def fewer_gc_passes() -> Iterator[None]:
+    """Run the cyclic garbage collector less often for the duration of the block.
+
+    A scene allocates tens of thousands of short-lived objects (decoded map structs, lists, arrays)
+    and the default generation-0 threshold (700 allocations) runs the collector dozens of times per
+    scene, each pass walking the buffered samples: 5-8 % of an Argoverse 2 run. Those objects are
+    freed by reference counting (the pipeline makes no cycles), so collecting less often costs at
+    most a few MB of not-yet-collected objects. Thresholds only go up, never down.
+    """
+    old = gc.get_threshold()
+    gc.set_threshold(*(max(a, b) for a, b in zip(old, CHUNK_GC_THRESHOLDS, strict=True)))
+    try:
+        yield
+    finally:
+        gc.set_threshold(*old)
+
+
 def run_chunk(task: ChunkTask) -> ChunkResult:
     """Process one chunk: skip journalled sources, write the rest into the chunk's shards, journal each commit.
 
@@ -389,7 +413,7 @@ def run_chunk(task: ChunkTask) -> ChunkResult:
     Memory: at most one row group of samples is buffered. Runs in a worker process (or serially).
     """
     root = open_root(task.store)
-    with chunk_lock(root, task.chunk):
+    with chunk_lock(root, task.chunk), fewer_gc_passes():
         return _run_chunk(task, root)
 
 
