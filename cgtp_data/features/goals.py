@@ -44,21 +44,18 @@ def lane_flag_bits(graph: LaneGraph, lane_id: int) -> int:
     return bits
 
 
-_LaneArrays = tuple[NDArrayF64, NDArrayF64, NDArrayF64, float, int]
-_lane_cache: weakref.WeakKeyDictionary[LaneGraph, dict[int, _LaneArrays]] = weakref.WeakKeyDictionary()
+_flag_cache: weakref.WeakKeyDictionary[LaneGraph, dict[int, int]] = weakref.WeakKeyDictionary()
 
 
-def _lane_arrays(graph: LaneGraph, lane_id: int) -> _LaneArrays:
-    """(x, y, cumulative arc length, length, flag bits) of a lane, cached per graph."""
-    cache = _lane_cache.get(graph)
+def _cached_flag_bits(graph: LaneGraph, lane_id: int) -> int:
+    """:func:`lane_flag_bits`, cached per graph (a path revisits the lanes of its neighbours)."""
+    cache = _flag_cache.get(graph)
     if cache is None:
-        cache = _lane_cache[graph] = {}
-    entry = cache.get(lane_id)
-    if entry is None:
-        cl = graph.lane(lane_id).centerline
-        cum = graph.arc_lengths_m(lane_id)
-        entry = cache[lane_id] = (cl[:, 0], cl[:, 1], cum, float(cum[-1]), lane_flag_bits(graph, lane_id))
-    return entry
+        cache = _flag_cache[graph] = {}
+    bits = cache.get(lane_id)
+    if bits is None:
+        bits = cache[lane_id] = lane_flag_bits(graph, lane_id)
+    return bits
 
 
 _PATH_GAP_M = 1.0
@@ -103,12 +100,8 @@ def sample_paths_goals(
     """
     n = len(paths)
     s_rel = spacing_m * np.arange(num_goals, dtype=np.float64)
-    xs: list[NDArrayF64] = []
-    ys: list[NDArrayF64] = []
-    cs: list[NDArrayF64] = []
-    lane_starts: list[float] = []
+    lane_starts: list[float] = []  # where each (path, lane) entry starts on the common arc axis
     lane_ids: list[int] = []
-    lane_bits: list[int] = []
     first = np.empty(n)
     end = np.empty(n)
     base = 0.0
@@ -117,27 +110,25 @@ def sample_paths_goals(
         s_end = start_arc + s_rel[-1]
         offset = 0.0
         for lid in ids:
-            x, y, cum, length, bits = _lane_arrays(graph, lid)
-            xs.append(x)
-            ys.append(y)
-            cs.append(cum + (base + offset))
             lane_starts.append(base + offset)
             lane_ids.append(lid)
-            lane_bits.append(bits)
-            offset += length
+            offset += graph.lane_length_m(lid)
             if offset >= s_end:
                 break
         end[j] = base + offset
         base += offset + _PATH_GAP_M
+    points, arc, entry = graph.gather_centerlines(lane_ids)
+    starts = np.asarray(lane_starts)
+    pc = arc + starts[entry]
     s = first[:, None] + s_rel[None, :]
     valid = s <= end[:, None] + 1e-9
     flat = s.reshape(-1)
-    pc = np.concatenate(cs)
     xy = np.empty((n, num_goals, 2))
-    xy[..., 0] = np.interp(flat, pc, np.concatenate(xs)).reshape(n, num_goals)
-    xy[..., 1] = np.interp(flat, pc, np.concatenate(ys)).reshape(n, num_goals)
-    lane_k = np.searchsorted(np.asarray(lane_starts), s, side="right") - 1
+    xy[..., 0] = np.interp(flat, pc, points[:, 0]).reshape(n, num_goals)
+    xy[..., 1] = np.interp(flat, pc, points[:, 1]).reshape(n, num_goals)
+    lane_k = np.searchsorted(starts, s, side="right") - 1
     seg_ids = np.asarray(lane_ids, dtype=np.int64)[lane_k]
+    lane_bits = [_cached_flag_bits(graph, lid) for lid in lane_ids]
     flags = np.asarray(lane_bits, dtype=np.uint8)[lane_k]
     xy[~valid] = 0.0
     seg_ids[~valid] = -1

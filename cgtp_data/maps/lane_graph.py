@@ -143,8 +143,25 @@ class LaneGraph:
 
     def arc_lengths_m(self, lane_id: int) -> NDArrayF64:
         """(N,) float64 arc length of each centerline point from the lane's start, metres."""
-        first, count = self._first_seg[lane_id]
-        return np.append(self._seg_s0[first : first + count], self._length_cache[lane_id])
+        k = self._position[lane_id]
+        first = self._point_first[k]
+        return self._point_arc_m[first : first + self._point_count[k]]
+
+    def gather_centerlines(self, lane_ids: Sequence[int]) -> tuple[NDArrayF64, NDArrayF64, NDArrayI64]:
+        """The centerlines of ``lane_ids`` (repeats allowed) laid one after another, in one pass.
+
+        Returns:
+            points: (M, 2) float64, world frame, metres: every point of lane_ids[0], then of lane_ids[1], ...
+            arc_m: (M,) float64, each point's arc length from the start of its own lane, metres.
+            entry: (M,) int64, the index into ``lane_ids`` each point comes from.
+        """
+        k = np.fromiter((self._position[i] for i in lane_ids), dtype=np.int64, count=len(lane_ids))
+        counts = self._point_count_arr[k]
+        entry = np.repeat(np.arange(len(k), dtype=np.int64), counts)
+        # Point j of entry e sits at first[e] + j: the entry's first point plus the rank within the entry.
+        starts = np.cumsum(counts) - counts
+        idx = self._point_first_arr[k][entry] + (np.arange(len(entry), dtype=np.int64) - starts[entry])
+        return self._points[idx], self._point_arc_m[idx], entry
 
     def successors(self, lane_id: int) -> tuple[int, ...]:
         """Successor ids that exist in this map (dangling references are dropped)."""
@@ -162,7 +179,7 @@ class LaneGraph:
             self._seg_lane = np.zeros(0, dtype=np.int64)
             self._seg_s0 = np.zeros(0)
             self._set_cells(np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64))
-            self._first_seg: dict[int, tuple[int, int]] = {}
+            self._set_points(np.zeros((0, 2)), np.zeros(0, dtype=np.int64), np.zeros(0), np.zeros(0))
             return
         centerlines = [centerline_of[lid] for lid in ids]
         num_points = np.fromiter((len(cl) for cl in centerlines), dtype=np.int64, count=len(ids))
@@ -186,7 +203,7 @@ class LaneGraph:
         self._seg_s0 = before - np.repeat(before[first_seg], num_segs)
         lengths = np.add.reduceat(seg_len, first_seg)
         self._length_cache.update(zip(ids, lengths.tolist(), strict=True))
-        self._first_seg = dict(zip(ids, zip(first_seg.tolist(), num_segs.tolist(), strict=True), strict=True))
+        self._set_points(points, num_points, self._seg_s0, lengths)
         # Each segment goes into every cell its bounding box touches (unindexed lanes' segments into none).
         lo = np.floor(np.minimum(self._seg_start, self._seg_end) / GRID_CELL_M).astype(np.int64)
         hi = np.floor(np.maximum(self._seg_start, self._seg_end) / GRID_CELL_M).astype(np.int64)
@@ -200,6 +217,23 @@ class LaneGraph:
         cx = lo[seg, 0] + k // span_y[seg]
         cy = lo[seg, 1] + k % span_y[seg]
         self._set_cells(cx, cy, seg)
+
+    def _set_points(self, points: NDArrayF64, num_points: NDArrayI64, seg_s0: NDArrayF64, lengths: NDArrayF64) -> None:
+        """Per-point arrays of all centerlines (lanes in id order): points, arc length from the lane start."""
+        self._position: dict[int, int] = {lane_id: k for k, lane_id in enumerate(self._index_lane_ids.tolist())}
+        self._points: NDArrayF64 = points
+        self._point_count_arr: NDArrayI64 = num_points
+        self._point_first_arr: NDArrayI64 = np.cumsum(num_points) - num_points
+        self._point_count: list[int] = num_points.tolist()
+        self._point_first: list[int] = self._point_first_arr.tolist()
+        # A point's arc length is its segment's start arc; a lane's last point ends the lane.
+        arc = np.empty(len(points))
+        last = self._point_first_arr + num_points - 1
+        not_last = np.ones(len(points), dtype=bool)
+        not_last[last] = False
+        arc[not_last] = seg_s0
+        arc[last] = lengths
+        self._point_arc_m: NDArrayF64 = arc
 
     def _set_cells(self, cx: NDArrayI64, cy: NDArrayI64, seg: NDArrayI64) -> None:
         """The grid index: entries (cell, segment) sorted by cell (x, then y), then segment.

@@ -3,7 +3,9 @@
 Imported only when ``msgspec`` is installed. The structs name just the fields the lane graph
 needs, so the decoder skips lane boundaries, crossings and drivable areas without building
 Python objects for them (two thirds of a file). Unknown fields are ignored; missing or
-mistyped required fields raise ``msgspec.ValidationError`` with a JSON path.
+mistyped required fields raise ``msgspec.ValidationError`` with a JSON path. ``gc=False``: the
+structs hold no references that could form cycles, so the collector need not track the thousands
+of them a map decodes into.
 """
 
 from __future__ import annotations
@@ -11,14 +13,14 @@ from __future__ import annotations
 import msgspec
 
 
-class Point(msgspec.Struct):
+class Point(msgspec.Struct, gc=False):
     """One polyline vertex; ``z`` is ignored. Metres, world frame."""
 
     x: float
     y: float
 
 
-class Lane(msgspec.Struct):
+class Lane(msgspec.Struct, gc=False):
     """One entry of ``lane_segments``; ``centerline`` is absent in some older archives."""
 
     id: int
@@ -37,11 +39,11 @@ class LaneWithBoundaries(Lane):
     right_lane_boundary: list[Point] | None = None
 
 
-class MapArchive(msgspec.Struct):
+class MapArchive(msgspec.Struct, gc=False):
     lane_segments: dict[str, Lane]
 
 
-class MapArchiveWithBoundaries(msgspec.Struct):
+class MapArchiveWithBoundaries(msgspec.Struct, gc=False):
     lane_segments: dict[str, LaneWithBoundaries]
 
 

@@ -225,13 +225,23 @@ class Argoverse2Adapter(DatasetAdapter):
 
 def _read_table(path: Path, name: str) -> pa.Table:
     """The needed columns of one scenario parquet (string columns dictionary-encoded)."""
+    # An open arrow file: ParquetFile then skips resolving a filesystem from the path (a third of its cost).
     try:
-        try:
-            parquet = pq.ParquetFile(path, pre_buffer=False, read_dictionary=_STRING_COLUMNS)
-        except KeyError:  # a string column is missing: reopen plainly, the check below names it
-            parquet = pq.ParquetFile(path, pre_buffer=False)
+        handle = pa.OSFile(str(path))
     except FileNotFoundError as exc:
         raise RawDataError(f"{name}: scenario parquet not found") from exc
+    except OSError as exc:
+        raise RawDataError(f"{name}: cannot open the scenario parquet: {exc}") from exc
+    with handle:
+        return _read_columns(handle, name)
+
+
+def _read_columns(handle: pa.NativeFile, name: str) -> pa.Table:
+    try:
+        try:
+            parquet = pq.ParquetFile(handle, pre_buffer=False, read_dictionary=_STRING_COLUMNS)
+        except KeyError:  # a string column is missing: reopen plainly, the check below names it
+            parquet = pq.ParquetFile(handle, pre_buffer=False)
     except (OSError, pa.ArrowException) as exc:
         raise RawDataError(f"{name}: not a readable Parquet file: {exc}") from exc
     names = set(parquet.schema_arrow.names)

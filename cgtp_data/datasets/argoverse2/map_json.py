@@ -32,7 +32,7 @@ import logging
 import math
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
-from operator import itemgetter
+from operator import attrgetter, itemgetter
 from pathlib import Path
 from types import ModuleType
 from typing import Any, Final
@@ -67,6 +67,7 @@ _MIN_SEGMENT_M: Final = 1e-6
 """Segments shorter than this (duplicate points) have no direction and are skipped for turns."""
 
 _XY_ITEMS: Final = itemgetter("x", "y")
+_XY_ATTRS: Final = attrgetter("x", "y")
 
 _LANE_KEYS: Final = (
     "id",
@@ -159,9 +160,8 @@ def _decode_msgspec(raw: bytes, source: str) -> _LaneColumns:
         cols.left.append(lane.left_neighbor_id)
         cols.right.append(lane.right_neighbor_id)
         if lane.centerline is not None:
-            for p in lane.centerline:
-                flat.append(p.x)
-                flat.append(p.y)
+            # One C-level pass over the points (a Python loop here was a tenth of an AV2 scene).
+            flat.extend(itertools.chain.from_iterable(map(_XY_ATTRS, lane.centerline)))
             cols.num_points.append(len(lane.centerline))
         else:
             bounds = (lane.left_lane_boundary, lane.right_lane_boundary)
