@@ -27,3 +27,15 @@ run loader           python benchmarks/bench_loader.py --shards "$store" --worke
 run train            python benchmarks/bench_train.py --shards "$store" --batch-size 64 --steps 3
 run train_amp        python benchmarks/bench_train.py --shards "$store" --batch-size 64 --steps 3 --amp
 run heading          python benchmarks/heading_accuracy.py
+
+# Issue 13: the parsed-map cache and -j 1 against -j 2 (paired, 3 rounds), the two slow readers, the loader
+# across processes, and (when QCNET_SRC and QCNET_PYTHON name a QCNet checkout and an interpreter with its
+# dependencies, both outside the repository) QCNet's own AV2 preprocessing as the peer row.
+run map_cache_j1_j2  python benchmarks/bench_preprocess.py --sizes 3000 --rounds 3 --map-cache both --workdir "$work/bp13"
+run slow_readers     python benchmarks/bench_real_preprocess.py --dataset argoverse2 --dataset waymo --repeat 10 --copies 250
+run loader_persist   python benchmarks/bench_loader.py --samples 2000 --epochs 4 --persistent
+run loader_fresh     python benchmarks/bench_loader.py --samples 2000 --epochs 3
+if [ -n "${QCNET_SRC:-}" ] && [ -n "${QCNET_PYTHON:-}" ]; then
+  run qcnet_peer     python benchmarks/bench_qcnet_peer.py --qcnet-src "$QCNET_SRC" --qcnet-python "$QCNET_PYTHON" \
+                       --copies 250 --rounds 2
+fi

@@ -4,9 +4,10 @@ Why: ``pyarrow.array(...)`` on Python or numpy data and ``Array.to_numpy()`` imp
 time they run (pyarrow's pandas shim), which costs 0.4-0.8 s of CPU in every worker process, for
 every dataset (readers call ``to_numpy``, the shard conversion calls ``pa.array``). Building arrays
 from buffers (``pa.Array.from_buffers``) and viewing buffers with ``np.frombuffer``
-(:func:`numpy_view`) never touch pandas; building also skips pyarrow's type inference. The arrays are the same as ``pa.array`` gives (same values, same
-validity, dictionaries in order of first appearance); ``tests/cgtp_data/store/test_arrow_buffers.py``
-checks that against ``pa.array`` for every kind used by the schema.
+(:func:`numpy_view`) never touch pandas; building also skips pyarrow's type inference. The arrays
+are the same as ``pa.array`` gives (same values, same validity, dictionaries in order of first
+appearance); ``tests/cgtp_data/store/test_arrow_buffers.py`` checks that against ``pa.array`` for
+every kind used by the schema.
 
 Only what the shard schema needs is here: fixed-width numbers, booleans, strings, string
 dictionaries, each optionally with nulls. Nested fixed-size lists are built by the schema module on
@@ -135,10 +136,10 @@ def leaf_array(values: np.ndarray | Sequence[object], arrow_type: pa.DataType,
         return bool_array(np.asarray(values), valid)
     if pa.types.is_string(arrow_type):
         flat = values.reshape(-1).tolist() if isinstance(values, np.ndarray) else list(values)
-        return string_array(flat)
+        return string_array(flat)  # type: ignore[arg-type]  # entries checked there
     if pa.types.is_dictionary(arrow_type):
         flat = values.reshape(-1).tolist() if isinstance(values, np.ndarray) else list(values)
-        return dictionary_string_array(flat, arrow_type)
+        return dictionary_string_array(flat, arrow_type)  # type: ignore[arg-type]  # entries checked there
     return numeric_array(np.asarray(values), arrow_type, valid)
 
 

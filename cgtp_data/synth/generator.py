@@ -13,6 +13,7 @@ import logging
 import os
 import shutil
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Final
@@ -113,16 +114,11 @@ def generate_scenes(
             if len(group) >= batch:
                 rest.append(j)
                 continue
-            kind, junction = drawn[j]
-            while attempt[j] < MAX_ATTEMPTS:
-                rng = np.random.default_rng([items[j][1], attempt[j]])
-                design = design_scene(smap, kind, junction, rng)
-                if design is not None:
-                    group.append((j, design, rng))
-                    break
-                attempt[j] += 1
+            design, rng, attempt[j] = _next_design(design_scene, smap, drawn[j], items[j][1], attempt[j])
+            if design is None or rng is None:
+                out[j] = _give_up(items[j], drawn[j][0], fallback[j])
             else:
-                out[j] = _give_up(items[j], kind, fallback[j])
+                group.append((j, design, rng))
         pending = rest
         if not group:
             continue
@@ -141,6 +137,25 @@ def generate_scenes(
             out[j] = _render(items[j][0], items[j][1], design, result, rng, attempt[j], near_miss=False)
         pending.sort()
     return [o if o is not None else SceneError("internal: scene not generated") for o in out]
+
+
+def _next_design(
+    design_fn: Callable[[SynthMap, InteractionKind, bool, np.random.Generator], Design | None],
+    smap: SynthMap, drawn: tuple[InteractionKind, bool], seed: int, attempt: int,
+) -> tuple[Design | None, np.random.Generator | None, int]:
+    """The first attempt, from ``attempt`` on, whose design succeeds: (design, its generator, that attempt).
+
+    Attempt k of a scene always draws from the generator seeded ``[seed, k]``, so a retry never
+    depends on what other scenes of the batch did. (None, None, MAX_ATTEMPTS) when every attempt fails.
+    """
+    kind, junction = drawn
+    while attempt < MAX_ATTEMPTS:
+        rng = np.random.default_rng([seed, attempt])
+        design = design_fn(smap, kind, junction, rng)
+        if design is not None:
+            return design, rng, attempt
+        attempt += 1
+    return None, None, attempt
 
 
 def _generate_hidden(
@@ -165,18 +180,13 @@ def _generate_hidden(
             if len(group) >= batch:
                 rest.append(j)
                 continue
-            kind, junction = drawn[j]
-            while attempt[j] < MAX_ATTEMPTS:
-                rng = np.random.default_rng([items[j][1], attempt[j]])
-                design = design_hidden_scene(smap, kind, junction, rng)
-                if design is not None:
-                    group.append((j, design))
-                    # both branches start from the same generator state: identical until the decision
-                    sims += [(branch_specs(design, False), copy.deepcopy(rng)), (branch_specs(design, True), rng)]
-                    break
-                attempt[j] += 1
+            design, rng, attempt[j] = _next_design(design_hidden_scene, smap, drawn[j], items[j][1], attempt[j])
+            if design is None or rng is None:
+                out[j] = _give_up_hidden(items[j], twin_ids[j] if twin_ids else None, drawn[j][0], fallback[j])
             else:
-                out[j] = _give_up_hidden(items[j], twin_ids[j] if twin_ids else None, kind, fallback[j])
+                group.append((j, design))
+                # both branches start from the same generator state: identical until the decision
+                sims += [(branch_specs(design, False), copy.deepcopy(rng)), (branch_specs(design, True), rng)]
         pending = rest
         if not group:
             continue

@@ -41,6 +41,7 @@ from cgtp_data.synth.scenarios import (
     Design,
     HiddenIntention,
     InteractionKind,
+    SideBySideRanges,
     _add_background,
     _arc_of,
     _car,
@@ -57,6 +58,7 @@ from cgtp_data.synth.scenarios import (
     _spec,
     first_step,
     is_junction,
+    side_by_side,
 )
 from cgtp_data.synth.simulator import DT_S, MOBIL_EVERY, SimResult, VehicleSpec
 from cgtp_data.types import NDArrayF64
@@ -146,36 +148,21 @@ def _clear_intersection(smap: SynthMap, design: Design) -> None:
     design.specs[2:] = keep
 
 
+_CUT_IN_PLACE: Final = SideBySideRanges(
+    highway_end_margin_m=500.0, highway_v_a=(20.0, 27.0), highway_v_extra=(0.0, 2.0),
+    link_min_length_m=170.0, link_x_a=(3.0, 10.0), link_v_a=(8.0, 12.0), link_v_extra=(0.5, 2.0),
+)
+
+
 def _cut_in_road(smap: SynthMap, rng: np.random.Generator) -> Design | None:
     """B, beside A and a little ahead, comes up behind a slow car; at the decision it cuts in or stays."""
     k_d = LANE_CHANGE_DECISION_STEP
     t_d = k_d * DT_S
-    if rng.random() < 0.5:
-        cw = int(rng.integers(0, 2))
-        k_a = int(rng.integers(0, HIGHWAY_LANES))
-        k_b = k_a + int(rng.choice([-1, 1]))
-        if not 0 <= k_b < HIGHWAY_LANES:
-            k_b = k_a - (k_b - k_a)
-        total = smap.lengths_m[smap.highway[cw][0][0]] * len(smap.highway[cw][0])
-        x_a = float(rng.uniform(150.0, total - 500.0))
-        v_a = float(rng.uniform(20.0, 27.0))
-        v_des_a = v_a + float(rng.uniform(0.0, 2.0))
-
-        def pos(k: int, x: float) -> tuple[int, float]:
-            return _hw_pos(smap, cw, k, x)
-    else:
-        long_links = [link for link in smap.links if link.length_m > 170.0]
-        if not long_links:
-            return None
-        link = long_links[int(rng.integers(0, len(long_links)))]
-        k_a = int(rng.integers(0, 2))
-        k_b = 1 - k_a
-        x_a = float(rng.uniform(3.0, 10.0))
-        v_a = float(rng.uniform(8.0, 12.0))
-        v_des_a = v_a + float(rng.uniform(0.5, 2.0))
-
-        def pos(k: int, x: float) -> tuple[int, float]:
-            return _link_pos(smap, link, k, x)
+    place = side_by_side(smap, rng, _CUT_IN_PLACE)
+    if place is None:
+        return None
+    k_a, k_b, x_a, v_a, v_des_a, pos = (place.k_a, place.k_b, place.x_a_m, place.v_a_mps, place.v_des_a_mps,
+                                        place.pos)
     la, ua = pos(k_a, x_a)
     a = _spec(rng, _route(smap, la, ua, v_des_a, [TurnDirection.NONE], rng), ua, v_a, v_des_a, False,
               discretionary_lc=False, turns=[TurnDirection.NONE])

@@ -9,6 +9,7 @@ on the last lane segment before its stop line at some step.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from enum import Enum, unique
 from typing import Final
@@ -192,8 +193,39 @@ def design_scene(smap: SynthMap, kind: InteractionKind, junction: bool, rng: np.
     return d
 
 
-def _cut_in_road(smap: SynthMap, rng: np.random.Generator) -> Design | None:
-    """B, in the lane beside A and a little ahead, moves in front of A (a slow car blocks B's lane)."""
+@dataclass(frozen=True)
+class SideBySide:
+    """Where a two-lane interaction happens: A's lane ``k_a``, the adjacent lane ``k_b``, A's start.
+
+    Attributes:
+        k_a / k_b: lane indices (k grows to the right). x_a_m: A's start along the road, metres.
+        v_a_mps / v_des_a_mps: A's initial and desired speed, m/s.
+        pos: lane index and distance along the road (metres) to (lane id, arc length on it).
+    """
+
+    k_a: int
+    k_b: int
+    x_a_m: float
+    v_a_mps: float
+    v_des_a_mps: float
+    pos: Callable[[int, float], tuple[int, float]]
+
+
+@dataclass(frozen=True)
+class SideBySideRanges:
+    """The draws of :func:`side_by_side`: speeds in m/s, distances in metres, as (low, high) ranges."""
+
+    highway_end_margin_m: float
+    highway_v_a: tuple[float, float]
+    highway_v_extra: tuple[float, float]
+    link_min_length_m: float
+    link_x_a: tuple[float, float]
+    link_v_a: tuple[float, float]
+    link_v_extra: tuple[float, float]
+
+
+def side_by_side(smap: SynthMap, rng: np.random.Generator, r: SideBySideRanges) -> SideBySide | None:
+    """Two adjacent lanes, on the highway (half the time) or on a long two-lane link; None if no link is long enough."""
     if rng.random() < 0.5:
         cw = int(rng.integers(0, 2))
         k_a = int(rng.integers(0, HIGHWAY_LANES))
@@ -201,23 +233,41 @@ def _cut_in_road(smap: SynthMap, rng: np.random.Generator) -> Design | None:
         if not 0 <= k_b < HIGHWAY_LANES:
             k_b = k_a - (k_b - k_a)
         total = smap.lengths_m[smap.highway[cw][0][0]] * len(smap.highway[cw][0])
-        x_a = float(rng.uniform(150.0, total - 450.0))
-        v_a = float(rng.uniform(20.0, 28.0))
-        v_des_a = v_a + float(rng.uniform(0.0, 3.0))
+        x_a = float(rng.uniform(150.0, total - r.highway_end_margin_m))
+        v_a = float(rng.uniform(*r.highway_v_a))
+        v_des_a = v_a + float(rng.uniform(*r.highway_v_extra))
 
         def pos(k: int, x: float) -> tuple[int, float]:
             return _hw_pos(smap, cw, k, x)
     else:
-        long_links = [link for link in smap.links if link.length_m > 150.0]
+        long_links = [link for link in smap.links if link.length_m > r.link_min_length_m]
+        if not long_links:
+            return None
         link = long_links[int(rng.integers(0, len(long_links)))]
         k_a = int(rng.integers(0, 2))
         k_b = 1 - k_a
-        x_a = float(rng.uniform(3.0, 12.0))
-        v_a = float(rng.uniform(8.0, 12.0))
-        v_des_a = v_a + float(rng.uniform(0.5, 2.5))
+        x_a = float(rng.uniform(*r.link_x_a))
+        v_a = float(rng.uniform(*r.link_v_a))
+        v_des_a = v_a + float(rng.uniform(*r.link_v_extra))
 
         def pos(k: int, x: float) -> tuple[int, float]:
             return _link_pos(smap, link, k, x)
+    return SideBySide(k_a, k_b, x_a, v_a, v_des_a, pos)
+
+
+_CUT_IN_PLACE: Final = SideBySideRanges(
+    highway_end_margin_m=450.0, highway_v_a=(20.0, 28.0), highway_v_extra=(0.0, 3.0),
+    link_min_length_m=150.0, link_x_a=(3.0, 12.0), link_v_a=(8.0, 12.0), link_v_extra=(0.5, 2.5),
+)
+
+
+def _cut_in_road(smap: SynthMap, rng: np.random.Generator) -> Design | None:
+    """B, in the lane beside A and a little ahead, moves in front of A (a slow car blocks B's lane)."""
+    place = side_by_side(smap, rng, _CUT_IN_PLACE)
+    if place is None:
+        return None
+    k_a, k_b, x_a, v_a, v_des_a, pos = (place.k_a, place.k_b, place.x_a_m, place.v_a_mps, place.v_des_a_mps,
+                                        place.pos)
     specs = []
     la, ua = pos(k_a, x_a)
     a = _spec(rng, _route(smap, la, ua, v_des_a, [TurnDirection.NONE], rng), ua, v_a, v_des_a, False,

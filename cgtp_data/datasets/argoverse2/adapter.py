@@ -28,8 +28,8 @@ from cgtp_data.datasets.argoverse2.map_json import read_map_json
 from cgtp_data.datasets.base import DatasetAdapter, SceneSource
 from cgtp_data.errors import MissingMapError, RawDataError, SceneError
 from cgtp_data.maps.lane_graph import LaneGraph
-from cgtp_data.store.arrow_buffers import numpy_view
 from cgtp_data.scene import DatasetName, ObjectType, Scene, Track
+from cgtp_data.store.arrow_buffers import numpy_view
 from cgtp_data.types import NDArrayF64
 
 logger = logging.getLogger(__name__)
