@@ -151,16 +151,20 @@ class Argoverse2Adapter(DatasetAdapter):
             )
 
         num_tracks = len(track_names)
-        xy = np.zeros((num_tracks, num_steps, 2), dtype=np.float64)
-        valid = np.zeros((num_tracks, num_steps), dtype=bool)
-        heading_rad = np.zeros((num_tracks, num_steps), dtype=np.float64)
-        velocity = np.zeros((num_tracks, num_steps, 2), dtype=np.float64)
-        xy[track_codes, timestep, 0] = px
-        xy[track_codes, timestep, 1] = py
-        valid[track_codes, timestep] = True
-        heading_rad[track_codes, timestep] = heading
-        velocity[track_codes, timestep, 0] = vx
-        velocity[track_codes, timestep, 1] = vy
+        # One flat (track, step) index for all the scatters: half the cost of 2-d fancy indexing.
+        cell = track_codes.astype(np.intp) * num_steps + timestep
+        xy = np.zeros((num_tracks * num_steps, 2), dtype=np.float64)
+        valid = np.zeros(num_tracks * num_steps, dtype=bool)
+        heading_rad = np.zeros(num_tracks * num_steps, dtype=np.float64)
+        velocity = np.zeros((num_tracks * num_steps, 2), dtype=np.float64)
+        xy[cell, 0] = px
+        xy[cell, 1] = py
+        valid[cell] = True
+        heading_rad[cell] = heading
+        velocity[cell, 0] = vx
+        velocity[cell, 1] = vy
+        xy, velocity = xy.reshape(num_tracks, num_steps, 2), velocity.reshape(num_tracks, num_steps, 2)
+        valid, heading_rad = valid.reshape(num_tracks, num_steps), heading_rad.reshape(num_tracks, num_steps)
         if int(valid.sum()) != len(timestep):
             raise RawDataError(f"{name}: duplicate (track_id, timestep) rows")
 
