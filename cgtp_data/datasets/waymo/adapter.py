@@ -493,18 +493,10 @@ def _lane_points(scenario: Any, lanes: Sequence[Any], counts: NDArrayI64, data: 
         firsts = [lane.polyline[0] for lane in with_points]
         lasts = [lane.polyline[-1] for lane in with_points]
         layouts = wire.sample_layouts([*firsts, *lasts], _MAP_POINT_FIELDS)
-        found = None
-        if layouts:
-            found = wire.find_records(data, _POLYLINE_TAG, layouts, counts.tolist(), firsts, lasts[-1])
-        if found is not None and all({"x", "y"} <= set(layout.fields) for layout in layouts or []):
-            pos, which = found
-            out = np.empty((len(pos), 2), dtype=np.float64)
-            for k, layout in enumerate(layouts or []):
-                members = np.flatnonzero(which == k) if len(layouts or []) > 1 else slice(None)
-                for column, name in enumerate(("x", "y")):
-                    offset, _, fmt = layout.fields[name]
-                    out[members, column] = wire.gather(data, pos[members] + offset + 1, fmt)
-            return out
+        if layouts and all({"x", "y"} <= set(layout.fields) for layout in layouts):
+            points = wire.read_repeated(data, _POLYLINE_TAG, layouts, counts.tolist(), firsts, lasts[-1], ("x", "y"))
+            if points is not None:
+                return points
     if lite:
         decoded = (proto.MapPoint.FromString(b) for lane in lanes for b in lane.polyline)
         coords = [(p.x, p.y) for p in decoded]

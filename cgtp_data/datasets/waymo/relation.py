@@ -92,16 +92,18 @@ def boxes_overlap(
     Returns:
         (K,) bool: the boxes overlap (touching counts).
     """
-    u1 = np.stack([np.cos(heading_1), np.sin(heading_1)], axis=-1)
-    v1 = np.stack([-u1[:, 1], u1[:, 0]], axis=-1)
-    u2 = np.stack([np.cos(heading_2), np.sin(heading_2)], axis=-1)
-    v2 = np.stack([-u2[:, 1], u2[:, 0]], axis=-1)
-    delta = center_2 - center_1
-    overlap = np.ones(len(delta), dtype=bool)
-    for axis in (u1, v1, u2, v2):
-        r1 = half_1[0] * np.abs((u1 * axis).sum(-1)) + half_1[1] * np.abs((v1 * axis).sum(-1))
-        r2 = half_2[0] * np.abs((u2 * axis).sum(-1)) + half_2[1] * np.abs((v2 * axis).sum(-1))
-        overlap &= np.abs((delta * axis).sum(-1)) <= r1 + r2
+    # Component arrays rather than stacked (K, 2) vectors: the same products and sums (a 2-term dot
+    # product is exact whatever the order), without a reduction over a length-2 axis per term.
+    u1x, u1y = np.cos(heading_1), np.sin(heading_1)
+    u2x, u2y = np.cos(heading_2), np.sin(heading_2)
+    v1x, v1y = -u1y, u1x
+    v2x, v2y = -u2y, u2x
+    dx, dy = center_2[:, 0] - center_1[:, 0], center_2[:, 1] - center_1[:, 1]
+    overlap = np.ones(len(dx), dtype=bool)
+    for ax, ay in ((u1x, u1y), (v1x, v1y), (u2x, u2y), (v2x, v2y)):
+        r1 = half_1[0] * np.abs(u1x * ax + u1y * ay) + half_1[1] * np.abs(v1x * ax + v1y * ay)
+        r2 = half_2[0] * np.abs(u2x * ax + u2y * ay) + half_2[1] * np.abs(v2x * ax + v2y * ay)
+        overlap &= np.abs(dx * ax + dy * ay) <= r1 + r2
     return overlap
 
 
@@ -144,7 +146,9 @@ def classify_pair(agent_1: AgentPath, agent_2: AgentPath, ref_step: int = 0) -> 
         return PairRelation(_ahead_influencer(agent_1, agent_2, ref_step), RELATION_NONE, False, None, None, math.inf)
     p1 = agent_1.xy[idx_1]
     p2 = agent_2.xy[idx_2]
-    dist = np.sqrt(((p1[:, None, :] - p2[None, :, :]) ** 2).sum(-1))  # (n1, n2)
+    dx = p1[:, None, 0] - p2[None, :, 0]
+    dy = p1[:, None, 1] - p2[None, :, 1]
+    dist = np.sqrt(dx * dx + dy * dy)  # (n1, n2)
     half_1 = (agent_1.box_length_width_m[0] / 2.0, agent_1.box_length_width_m[1] / 2.0)
     half_2 = (agent_2.box_length_width_m[0] / 2.0, agent_2.box_length_width_m[1] / 2.0)
     # Boxes can only overlap when the circumscribed circles do: test those pairs only.

@@ -28,6 +28,7 @@ from cgtp_data.types import NDArrayF64
 
 STATE_COLUMNS: Final = ("center_x", "center_y", "heading", "velocity_x", "velocity_y", "length", "width", "valid")
 """Columns of the (N, S, 8) state array, in order."""
+_VALID_COLUMN: Final = STATE_COLUMNS.index("valid")
 
 MAX_LAYOUTS: Final = 8
 """More distinct state lengths than this in one record: take the protobuf path."""
@@ -121,7 +122,7 @@ def state_array_lite(data: bytes, tracks_lite: Sequence[Any], num_steps: int) ->
     """(N, S, 8) float64 states read straight from the record bytes, or None (then use :func:`state_array`).
 
     ``tracks_lite`` are the record's ``proto.ScenarioLite`` tracks (their states left as bytes): they give the
-    count of states per track and each track's first state, which :func:`wire.find_records` checks the
+    count of states per track and each track's first state, which :func:`wire.read_repeated` checks the
     entries it finds against. The layouts are sampled from every track's first and last state and all of
     the first track's.
     """
@@ -135,22 +136,10 @@ def state_array_lite(data: bytes, tracks_lite: Sequence[Any], num_steps: int) ->
     layouts = wire.sample_layouts(samples, _FIELDS, MAX_LAYOUTS)
     if layouts is None:
         return None
-    found = wire.find_records(data, _STATES_TAG, layouts, counts, firsts, tracks_lite[-1].states[-1])
-    if found is None:
+    values = wire.read_repeated(data, _STATES_TAG, layouts, counts, firsts, tracks_lite[-1].states[-1], STATE_COLUMNS)
+    if values is None or not (values[:, _VALID_COLUMN] <= 1).all():
         return None
-    pos, which = found
-    columns = np.zeros((len(STATE_COLUMNS), len(pos)), dtype=np.float64)  # column-major: contiguous writes
-    for k, layout in enumerate(layouts):
-        members = np.flatnonzero(which == k) if len(layouts) > 1 else slice(None)
-        at = pos[members]
-        for column, name in enumerate(STATE_COLUMNS):
-            if name in layout.fields:
-                offset, _, fmt = layout.fields[name]
-                values = wire.gather(data, at + offset + 1, fmt)
-                if name == "valid" and not (values <= 1).all():
-                    return None
-                columns[column, members] = values
-    return columns.T.reshape(len(counts), num_steps, len(STATE_COLUMNS))
+    return values.reshape(len(counts), num_steps, len(STATE_COLUMNS))
 
 
 def state_array_protobuf(tracks_pb: Sequence[Any], num_steps: int) -> NDArrayF64:

@@ -6,15 +6,15 @@ one of a few *fixed layouts*: the same fields, in the same order, all fixed-widt
 a one-byte ``valid`` varint), so the same byte length. Each such message sits in the record as
 ``[entry tag][length][payload]`` (one-byte length below 128).
 
-:func:`find_records` finds every entry of the given layouts in the record with numpy (the entry tag,
+:func:`read_repeated` finds every entry of the given layouts in the record with numpy (the entry tag,
 the length byte and every field tag at its offset must match), then proves the result is exactly the
 repeated field: the number found per parent (a track, a lane) must equal the parent's count from
 the "lite" parse (``proto.ScenarioLite``, which leaves each message as bytes), the entries of a parent
 must be back to back, and each parent's first entry must be byte-identical to its first element from
 the lite parse. Anything else (a layout not sampled, a multi-byte length, a stray match inside a
 double) fails one of those checks and returns None; callers then take the protobuf path.
-:func:`gather` reads one field of every entry through an unaligned strided view (no copies per
-message).
+The entries of a layout are gathered as whole byte rows in one fancy index and read through a
+structured dtype (no copies per message or per field).
 """
 
 from __future__ import annotations
@@ -24,6 +24,8 @@ from dataclasses import dataclass
 from typing import Final
 
 import numpy as np
+
+from cgtp_data.types import NDArrayF64, NDArrayI64
 
 WIRE_VARINT: Final = 0
 WIRE_FIXED64: Final = 1
@@ -81,15 +83,16 @@ def sample_layouts(samples: Sequence[bytes], spec: FieldSpec, max_layouts: int =
     return list(by_length.values())
 
 
-def find_records(
+def read_repeated(
     data: bytes,
     entry_tag: int,
     layouts: Sequence[Layout],
     counts: Sequence[int],
     firsts: Sequence[bytes],
-    last: bytes | None = None,
-) -> tuple[np.ndarray, np.ndarray] | None:
-    """Payload offsets of every entry of a repeated field, in record order, and each entry's layout index.
+    last: bytes | None,
+    columns: Sequence[str],
+) -> NDArrayF64 | None:
+    """The fields ``columns`` of every entry of a repeated field, read straight from the record's bytes.
 
     Args:
         data: the record. entry_tag: the tag byte of the repeated field (e.g. 0x1a for ``Track.states``).
@@ -97,16 +100,17 @@ def find_records(
         firsts: each parent's first entry (payload bytes), for the parents with a non-zero count.
         last: the last parent's last entry, if known: only the bytes from the first occurrence of
             ``firsts[0]`` to the last occurrence of ``last`` are searched (they hold every entry).
+        columns: field names of the layouts, in output order.
 
     Returns:
-        ((M,) int64 payload offsets, (M,) int64 layout indices), ``M = sum(counts)``; or None when the
-        entries found are not exactly the repeated field (see the module docstring).
+        (M, len(columns)) float64, ``M = sum(counts)``, entries in record order, 0.0 where an entry's layout
+        lacks a field (the proto2 default); or None when the entries found are not exactly the repeated
+        field (see the module docstring).
     """
     buf = np.frombuffer(data, dtype=np.uint8)
     total = int(sum(counts))
-    empty = np.zeros(0, dtype=np.int64)
     if total == 0:
-        return empty, empty
+        return np.zeros((0, len(columns)), dtype=np.float64)
     if not layouts or not firsts:
         return None
     # The first occurrence of the first entry is at or before it, the last occurrence of the last entry at or
@@ -117,20 +121,29 @@ def find_records(
         return None
     cand = np.flatnonzero(buf[lo : hi - 1] == entry_tag) + lo
     length = buf[cand + 1]
-    found_pos: list[np.ndarray] = []
-    found_layout: list[np.ndarray] = []
-    for k, layout in enumerate(layouts):
-        pos = cand[(length == layout.length) & (cand + 2 + layout.length <= len(buf))] + 2
-        for offset, tag, _ in layout.fields.values():
-            pos = pos[buf[pos + offset] == tag]
-        found_pos.append(pos)
-        found_layout.append(np.full(len(pos), k, dtype=np.int64))
+    found_pos: list[NDArrayI64] = []
+    found_records: list[np.ndarray] = []
+    for layout in layouts:
+        # Whole entries ([entry tag][length][payload]) gathered in one fancy index per layout; an entry is one
+        # of this layout when its length byte and every field tag match.
+        size = layout.length + 2
+        if len(buf) < size:
+            return None
+        at = cand[(length == layout.length) & (cand <= len(buf) - size)]
+        # (A void dtype gathers by memcpy; a 2-D uint8 view or the structured dtype itself are several times slower.)
+        entries = np.ndarray((len(buf) - size + 1,), dtype=f"V{size}", buffer=data, strides=(1,))[at]
+        tag_at = [offset + 2 for offset, _, _ in layout.fields.values()]
+        tags = np.asarray([tag for _, tag, _ in layout.fields.values()], dtype=np.uint8)
+        match = (entries.view(np.uint8).reshape(-1, size)[:, tag_at] == tags).all(axis=1)
+        found_pos.append(at[match] + 2)
+        found_records.append(entries[match].view(_entry_dtype(layout)))
     pos = np.concatenate(found_pos)
     if len(pos) != total:
         return None
     order = np.argsort(pos, kind="stable")
-    pos, which = pos[order], np.concatenate(found_layout)[order]
-    lengths = np.asarray([layout.length for layout in layouts], dtype=np.int64)[which]
+    pos = pos[order]
+    per_layout = [len(p) for p in found_pos]
+    lengths = np.repeat(np.asarray([layout.length for layout in layouts], dtype=np.int64), per_layout)[order]
     # Back to back within each parent: the next entry starts right after this one's payload.
     ends = np.cumsum(np.asarray(counts, dtype=np.int64))
     last_of_parent = np.zeros(total, dtype=bool)
@@ -148,14 +161,28 @@ def find_records(
     within = np.arange(int(first_len.sum()), dtype=np.int64) - np.repeat(np.cumsum(first_len) - first_len, first_len)
     if not np.array_equal(buf[np.repeat(pos[starts], first_len) + within], np.frombuffer(b"".join(firsts), np.uint8)):
         return None
-    return pos, which
+    out = np.zeros((total, len(columns)), dtype=np.float64)
+    # Row of each layout's entries in record order (each layout's entries are already in that order).
+    row_of = np.empty(total, dtype=np.int64)
+    row_of[order] = np.arange(total, dtype=np.int64)
+    first = 0
+    for records, count in zip(found_records, per_layout, strict=True):
+        rows = row_of[first : first + count]
+        first += count
+        for column, name in enumerate(columns):
+            if name in (records.dtype.names or ()):
+                out[rows, column] = records[name]
+    return out
 
 
-def gather(data: bytes, offsets: np.ndarray, fmt: str) -> np.ndarray:
-    """Values of numpy format ``fmt`` (``<f8``, ``<f4``, ``u1``) at byte ``offsets`` of ``data`` (unaligned)."""
-    dtype = np.dtype(fmt)
-    count = len(data) - dtype.itemsize + 1
-    if count <= 0:
-        return np.zeros(len(offsets), dtype=dtype)
-    view = np.ndarray((count,), dtype=dtype, buffer=data, offset=0, strides=(1,))
-    return view[offsets]
+def _entry_dtype(layout: Layout) -> np.dtype[np.void]:
+    """Structured dtype of a whole entry of ``layout`` (entry tag, length byte, payload): its value fields."""
+    names = list(layout.fields)
+    return np.dtype(
+        {
+            "names": names,
+            "formats": [layout.fields[name][2] for name in names],
+            "offsets": [layout.fields[name][0] + 3 for name in names],  # after the entry tag, length, field tag
+            "itemsize": layout.length + 2,
+        }
+    )
