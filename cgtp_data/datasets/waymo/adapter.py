@@ -250,33 +250,36 @@ def _make_tracks(tracks_pb: Sequence[Any], window: NDArrayF64, num_steps: int, t
     """
     n, take = window.shape[0], window.shape[1]
     valid = np.zeros((n, num_steps), dtype=bool)
-    valid[:, :take] = window[:, :, _VALID] > 0.5
     observed = valid[:, :take]
-
-    def column(c: int, out: NDArrayF64) -> None:
-        out[:, :take] = np.where(observed, window[:, :, c], 0.0)
-
+    np.greater(window[:, :, _VALID], 0.5, out=observed)
     xy = np.zeros((n, num_steps, 2), dtype=np.float64)
     velocity = np.zeros((n, num_steps, 2), dtype=np.float64)
     heading = np.zeros((n, num_steps), dtype=np.float64)
-    column(_X, xy[:, :, 0])
-    column(_Y, xy[:, :, 1])
-    column(_VX, velocity[:, :, 0])
-    column(_VY, velocity[:, :, 1])
-    column(_HEADING, heading)
+    # Copied where observed into the zeros (np.where without its temporaries: the same values, +0.0 elsewhere).
+    for column, out in (
+        (_X, xy[:, :take, 0]),
+        (_Y, xy[:, :take, 1]),
+        (_VX, velocity[:, :take, 0]),
+        (_VY, velocity[:, :take, 1]),
+        (_HEADING, heading[:, :take]),
+    ):
+        np.copyto(out, window[:, :, column], where=observed)
     boxes = _boxes(window[:, :, _LENGTH], window[:, :, _WIDTH], observed, t_obs - 1)
     tracks = []
-    for k, track_pb in enumerate(tracks_pb):
+    # Iterating the arrays yields the same per-track views as indexing them, without an index per track.
+    for track_pb, xy_k, valid_k, heading_k, velocity_k, box in zip(
+        tracks_pb, xy, valid, heading, velocity, boxes, strict=True
+    ):
         type_code = int(track_pb.object_type)
         tracks.append(
             Track(
                 track_id=str(int(track_pb.id)),
                 object_type=_OBJECT_TYPES.get(type_code, ObjectType.OTHER),
-                xy=xy[k],
-                valid=valid[k],
-                heading_rad=heading[k],
-                velocity_xy=velocity[k],
-                box_length_width_m=boxes[k],
+                xy=xy_k,
+                valid=valid_k,
+                heading_rad=heading_k,
+                velocity_xy=velocity_k,
+                box_length_width_m=box,
                 dataset_type=proto.TRACK_TYPE_NAMES.get(type_code, f"TYPE_{type_code}"),
             )
         )
@@ -428,28 +431,32 @@ def build_lane_graph(
         MapFormatError: duplicate lane ids.
     """
     controlled: set[int] = set()
-    lane_features = []
+    lane_ids: list[int] = []
+    lanes_pb: list[Any] = []
     for feature in scenario.map_features:
-        kind = feature.WhichOneof("feature_data")
-        if kind == "lane":
-            lane_features.append((int(feature.id), feature.lane))
-        elif kind == "stop_sign":
-            controlled.update(int(i) for i in feature.stop_sign.lane)
+        # HasField on the oneof's members: the same test as WhichOneof, without building its name.
+        if feature.HasField("lane"):
+            lane_ids.append(int(feature.id))
+            lanes_pb.append(feature.lane)
+        elif feature.HasField("stop_sign"):
+            controlled.update(feature.stop_sign.lane)  # repeated int64: Python ints already
     for step in scenario.dynamic_map_states[: current + 1]:
-        controlled.update(int(s.lane) for s in step.lane_states)
+        controlled.update([s.lane for s in step.lane_states])
 
-    counts = np.fromiter((len(lane.polyline) for _, lane in lane_features), dtype=np.int64, count=len(lane_features))
-    points = _lane_points(scenario, [lane for _, lane in lane_features], counts, data)
+    polylines = [lane.polyline for lane in lanes_pb]  # each container once (every access builds one)
+    counts = np.fromiter(map(len, polylines), dtype=np.int64, count=len(polylines))
+    points = _lane_points(scenario, polylines, counts, data)
     keep = counts >= 2
     if not keep.all():
         logger.debug("%s: dropped %d lanes with fewer than 2 points", map_id, int((~keep).sum()))
         point_keep = np.repeat(keep, counts)
         points, counts = points[point_keep], counts[keep]
-        lane_features = [f for f, k in zip(lane_features, keep.tolist(), strict=True) if k]
-    ids = [lane_id for lane_id, _ in lane_features]
-    index_of = {lane_id: k for k, lane_id in enumerate(ids)}
-    successors = [tuple(lane.exit_lanes) for _, lane in lane_features]  # repeated int64: Python ints already
-    predecessors = [tuple(lane.entry_lanes) for _, lane in lane_features]
+        kept = keep.tolist()
+        lane_ids = [i for i, k in zip(lane_ids, kept, strict=True) if k]
+        lanes_pb = [lane for lane, k in zip(lanes_pb, kept, strict=True) if k]
+    index_of = {lane_id: k for k, lane_id in enumerate(lane_ids)}
+    successors = [tuple(lane.exit_lanes) for lane in lanes_pb]  # repeated int64: Python ints already
+    predecessors = [tuple(lane.entry_lanes) for lane in lanes_pb]
     junction, turns, _ = lane_flags(
         points,
         counts,
@@ -458,30 +465,36 @@ def build_lane_graph(
     )
     ends = np.cumsum(counts)
     starts = (ends - counts).tolist()
-    lanes = [
-        LaneSegment(
-            lane_id=lane_id,
-            centerline=points[start:stop],
-            successors=succ,
-            predecessors=pred,
-            left_neighbor=int(lane.left_neighbors[0].feature_id) if len(lane.left_neighbors) else None,
-            right_neighbor=int(lane.right_neighbors[0].feature_id) if len(lane.right_neighbors) else None,
-            is_intersection=inter,
-            has_traffic_control=lane_id in controlled,
-            turn_direction=turn,
+    lanes = []
+    for lane_id, lane, start, stop, succ, pred, inter, turn in zip(
+        lane_ids, lanes_pb, starts, ends.tolist(), successors, predecessors, junction.tolist(), turns, strict=True
+    ):
+        left, right = lane.left_neighbors, lane.right_neighbors
+        lanes.append(
+            LaneSegment(
+                lane_id=lane_id,
+                centerline=points[start:stop],
+                successors=succ,
+                predecessors=pred,
+                left_neighbor=int(left[0].feature_id) if len(left) else None,
+                right_neighbor=int(right[0].feature_id) if len(right) else None,
+                is_intersection=inter,
+                has_traffic_control=lane_id in controlled,
+                turn_direction=turn,
+            )
         )
-        for (lane_id, lane), start, stop, succ, pred, inter, turn in zip(
-            lane_features, starts, ends.tolist(), successors, predecessors, junction.tolist(), turns, strict=True
-        )
-    ]
-    bike = () if index_bike_lanes else [i for i, lane in lane_features if int(lane.type) == proto.LANE_TYPE_BIKE]
+    bike = (
+        ()
+        if index_bike_lanes
+        else [i for i, lane in zip(lane_ids, lanes_pb, strict=True) if int(lane.type) == proto.LANE_TYPE_BIKE]
+    )
     try:
         return LaneGraph(lanes, map_id=map_id, unindexed_lane_ids=bike)
     except MapFormatError as exc:
         raise MapFormatError(f"scenario {map_id}: {exc}") from exc
 
 
-def _lane_points(scenario: Any, lanes: Sequence[Any], counts: NDArrayI64, data: bytes | None) -> NDArrayF64:
+def _lane_points(scenario: Any, polylines: Sequence[Any], counts: NDArrayI64, data: bytes | None) -> NDArrayF64:
     """(sum(counts), 2) float64 (x, y) of every lane's polyline, lanes in order.
 
     A ``ScenarioLite`` with the record's bytes: read straight from the bytes (:mod:`.wire`); otherwise, or
@@ -489,17 +502,17 @@ def _lane_points(scenario: Any, lanes: Sequence[Any], counts: NDArrayI64, data: 
     """
     lite = isinstance(scenario, proto.ScenarioLite)
     if lite and data is not None:
-        with_points = [lane for lane, n in zip(lanes, counts.tolist(), strict=True) if n]
-        firsts = [lane.polyline[0] for lane in with_points]
-        lasts = [lane.polyline[-1] for lane in with_points]
+        with_points = [polyline for polyline, n in zip(polylines, counts.tolist(), strict=True) if n]
+        firsts = [polyline[0] for polyline in with_points]
+        lasts = [polyline[-1] for polyline in with_points]
         layouts = wire.sample_layouts([*firsts, *lasts], _MAP_POINT_FIELDS)
         if layouts and all({"x", "y"} <= set(layout.fields) for layout in layouts):
-            points = wire.read_repeated(data, _POLYLINE_TAG, layouts, counts.tolist(), firsts, lasts[-1], ("x", "y"))
-            if points is not None:
-                return points
+            xy = wire.read_repeated(data, _POLYLINE_TAG, layouts, counts.tolist(), firsts, lasts[-1], ("x", "y"))
+            if xy is not None:
+                return np.ascontiguousarray(xy.T)
     if lite:
-        decoded = (proto.MapPoint.FromString(b) for lane in lanes for b in lane.polyline)
+        decoded = (proto.MapPoint.FromString(b) for polyline in polylines for b in polyline)
         coords = [(p.x, p.y) for p in decoded]
     else:
-        coords = [(p.x, p.y) for lane in lanes for p in lane.polyline]
+        coords = [(p.x, p.y) for polyline in polylines for p in polyline]
     return np.asarray(coords, dtype=np.float64).reshape(-1, 2)

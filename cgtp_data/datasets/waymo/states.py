@@ -121,25 +121,29 @@ def state_array(data: bytes, num_tracks: int, num_steps: int) -> NDArrayF64 | No
 def state_array_lite(data: bytes, tracks_lite: Sequence[Any], num_steps: int) -> NDArrayF64 | None:
     """(N, S, 8) float64 states read straight from the record bytes, or None (then use :func:`state_array`).
 
+    The array is a view of an (8, N, S) C-ordered block: ``out[:, :, c]`` is contiguous.
+
     ``tracks_lite`` are the record's ``proto.ScenarioLite`` tracks (their states left as bytes): they give the
     count of states per track and each track's first state, which :func:`wire.read_repeated` checks the
     entries it finds against. The layouts are sampled from every track's first and last state and all of
     the first track's.
     """
-    counts = [len(track.states) for track in tracks_lite]
-    if any(c != num_steps for c in counts):
+    per_track = [track.states for track in tracks_lite]  # each container once (every access builds one)
+    if any(len(states) != num_steps for states in per_track):
         return None
-    if not counts or num_steps == 0:
-        return np.zeros((len(counts), num_steps, len(STATE_COLUMNS)), dtype=np.float64)
-    firsts = [track.states[0] for track in tracks_lite]
-    samples = [*firsts, *(track.states[-1] for track in tracks_lite), *tracks_lite[0].states]
-    layouts = wire.sample_layouts(samples, _FIELDS, MAX_LAYOUTS)
+    if not per_track or num_steps == 0:
+        return np.zeros((len(per_track), num_steps, len(STATE_COLUMNS)), dtype=np.float64)
+    firsts = [states[0] for states in per_track]
+    lasts = [states[-1] for states in per_track]
+    layouts = wire.sample_layouts([*firsts, *lasts, *per_track[0]], _FIELDS, MAX_LAYOUTS)
     if layouts is None:
         return None
-    values = wire.read_repeated(data, _STATES_TAG, layouts, counts, firsts, tracks_lite[-1].states[-1], STATE_COLUMNS)
-    if values is None or not (values[:, _VALID_COLUMN] <= 1).all():
+    counts = [num_steps] * len(per_track)
+    values = wire.read_repeated(data, _STATES_TAG, layouts, counts, firsts, lasts[-1], STATE_COLUMNS)
+    if values is None or not (values[_VALID_COLUMN] <= 1).all():
         return None
-    return values.reshape(len(counts), num_steps, len(STATE_COLUMNS))
+    # (8, N, S) in memory, so that each quantity of every track is one contiguous (N, S) block.
+    return values.reshape(len(STATE_COLUMNS), len(per_track), num_steps).transpose(1, 2, 0)
 
 
 def state_array_protobuf(tracks_pb: Sequence[Any], num_steps: int) -> NDArrayF64:

@@ -103,8 +103,8 @@ def read_repeated(
         columns: field names of the layouts, in output order.
 
     Returns:
-        (M, len(columns)) float64, ``M = sum(counts)``, entries in record order, 0.0 where an entry's layout
-        lacks a field (the proto2 default); or None when the entries found are not exactly the repeated
+        (len(columns), M) float64, one row per column (contiguous), ``M = sum(counts)`` entries in record
+        order, 0.0 where an entry's layout lacks a field (the proto2 default); or None when the entries found are not exactly the repeated
         field (see the module docstring).
     """
     buf = np.frombuffer(data, dtype=np.uint8)
@@ -161,17 +161,17 @@ def read_repeated(
     within = np.arange(int(first_len.sum()), dtype=np.int64) - np.repeat(np.cumsum(first_len) - first_len, first_len)
     if not np.array_equal(buf[np.repeat(pos[starts], first_len) + within], np.frombuffer(b"".join(firsts), np.uint8)):
         return None
-    out = np.zeros((total, len(columns)), dtype=np.float64)
+    out = np.zeros((len(columns), total), dtype=np.float64)  # one contiguous row per column
+    if len(layouts) == 1:
+        _fill(out, found_records[0], columns, slice(None))
+        return out
     # Row of each layout's entries in record order (each layout's entries are already in that order).
     row_of = np.empty(total, dtype=np.int64)
     row_of[order] = np.arange(total, dtype=np.int64)
     first = 0
     for records, count in zip(found_records, per_layout, strict=True):
-        rows = row_of[first : first + count]
+        _fill(out, records, columns, row_of[first : first + count])
         first += count
-        for column, name in enumerate(columns):
-            if name in (records.dtype.names or ()):
-                out[rows, column] = records[name]
     return out
 
 
@@ -186,3 +186,11 @@ def _entry_dtype(layout: Layout) -> np.dtype[np.void]:
             "itemsize": layout.length + 2,
         }
     )
+
+
+def _fill(out: NDArrayF64, records: np.ndarray, columns: Sequence[str], rows: NDArrayI64 | slice) -> None:
+    """``out[c, rows] = records[columns[c]]`` for the columns the records have (the others stay 0)."""
+    names = records.dtype.names or ()
+    for column, name in enumerate(columns):
+        if name in names:
+            out[column, rows] = records[name]
