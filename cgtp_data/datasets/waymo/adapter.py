@@ -200,7 +200,9 @@ def scenario_to_scene(
     cyclist = ObjectType.CYCLIST in (tracks[agent_a].object_type, tracks[agent_b].object_type)
     lane_graph = None
     if options.use_map:
-        lane_graph = build_lane_graph(scenario, current, scene_id, data, index_bike_lanes=cyclist)
+        lane_graph = build_lane_graph(
+            scenario, current, scene_id, data, index_bike_lanes=cyclist, points_from=_end_of_states(scenario, data)
+        )
 
     extra = {
         "record": str(source.record),
@@ -225,6 +227,19 @@ def scenario_to_scene(
         relation=relation,
         extra=extra,
     )
+
+
+def _end_of_states(scenario: Any, data: bytes | None) -> int:
+    """Byte offset in ``data`` just past the last track's last state of a ``ScenarioLite`` (0 if unknown).
+
+    Writers serialize a ``Scenario``'s fields in field-number order, so the map (field 8) follows the tracks
+    (field 2): the search for the first lane point can start there instead of at byte 0 (a bytes.find over
+    ~0.7 MB of states otherwise). Only a hint: :func:`_lane_points` searches from 0 when it is wrong.
+    """
+    if data is None or not isinstance(scenario, proto.ScenarioLite) or not len(scenario.tracks):
+        return 0
+    states = scenario.tracks[-1].states
+    return max(data.rfind(states[-1]), 0) if len(states) else 0
 
 
 def _states(scenario: Any, data: bytes | None, num_steps: int) -> NDArrayF64:
@@ -409,7 +424,12 @@ _POLYLINE_TAG: Final = 0x42
 
 
 def build_lane_graph(
-    scenario: Any, current: int, map_id: str, data: bytes | None = None, index_bike_lanes: bool = True
+    scenario: Any,
+    current: int,
+    map_id: str,
+    data: bytes | None = None,
+    index_bike_lanes: bool = True,
+    points_from: int = 0,
 ) -> LaneGraph:
     """The ``LaneGraph`` of a scenario's ``LaneCenter`` features.
 
@@ -426,6 +446,7 @@ def build_lane_graph(
         scenario: a parsed ``proto.ScenarioLite`` (fast: the points are read from ``data``) or
             ``proto.Scenario``.
         data: the record's bytes (needed for the fast path of a ``ScenarioLite``).
+        points_from: where in ``data`` the lane points probably start (a hint for the fast path).
 
     Raises:
         MapFormatError: duplicate lane ids.
@@ -445,7 +466,7 @@ def build_lane_graph(
 
     polylines = [lane.polyline for lane in lanes_pb]  # each container once (every access builds one)
     counts = np.fromiter(map(len, polylines), dtype=np.int64, count=len(polylines))
-    points = _lane_points(scenario, polylines, counts, data)
+    points = _lane_points(scenario, polylines, counts, data, points_from)
     keep = counts >= 2
     if not keep.all():
         logger.debug("%s: dropped %d lanes with fewer than 2 points", map_id, int((~keep).sum()))
@@ -494,11 +515,14 @@ def build_lane_graph(
         raise MapFormatError(f"scenario {map_id}: {exc}") from exc
 
 
-def _lane_points(scenario: Any, polylines: Sequence[Any], counts: NDArrayI64, data: bytes | None) -> NDArrayF64:
+def _lane_points(
+    scenario: Any, polylines: Sequence[Any], counts: NDArrayI64, data: bytes | None, points_from: int = 0
+) -> NDArrayF64:
     """(sum(counts), 2) float64 (x, y) of every lane's polyline, lanes in order.
 
-    A ``ScenarioLite`` with the record's bytes: read straight from the bytes (:mod:`.wire`); otherwise, or
-    when that declines, point by point through protobuf.
+    A ``ScenarioLite`` with the record's bytes: read straight from the bytes (:mod:`.wire`), searched from
+    ``points_from`` and then, if that declines, from byte 0; otherwise, or when both decline, point by point
+    through protobuf.
     """
     lite = isinstance(scenario, proto.ScenarioLite)
     if lite and data is not None:
@@ -507,9 +531,12 @@ def _lane_points(scenario: Any, polylines: Sequence[Any], counts: NDArrayI64, da
         lasts = [polyline[-1] for polyline in with_points]
         layouts = wire.sample_layouts([*firsts, *lasts], _MAP_POINT_FIELDS)
         if layouts and all({"x", "y"} <= set(layout.fields) for layout in layouts):
-            xy = wire.read_repeated(data, _POLYLINE_TAG, layouts, counts.tolist(), firsts, lasts[-1], ("x", "y"))
-            if xy is not None:
-                return np.ascontiguousarray(xy.T)
+            for search_from in dict.fromkeys((points_from, 0)):
+                xy = wire.read_repeated(
+                    data, _POLYLINE_TAG, layouts, counts.tolist(), firsts, lasts[-1], ("x", "y"), search_from
+                )
+                if xy is not None:
+                    return np.ascontiguousarray(xy.T)
     if lite:
         decoded = (proto.MapPoint.FromString(b) for polyline in polylines for b in polyline)
         coords = [(p.x, p.y) for p in decoded]

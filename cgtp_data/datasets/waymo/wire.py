@@ -91,6 +91,7 @@ def read_repeated(
     firsts: Sequence[bytes],
     last: bytes | None,
     columns: Sequence[str],
+    search_from: int = 0,
 ) -> NDArrayF64 | None:
     """The fields ``columns`` of every entry of a repeated field, read straight from the record's bytes.
 
@@ -101,6 +102,8 @@ def read_repeated(
         last: the last parent's last entry, if known: only the bytes from the first occurrence of
             ``firsts[0]`` to the last occurrence of ``last`` are searched (they hold every entry).
         columns: field names of the layouts, in output order.
+        search_from: where the search for ``firsts[0]`` starts (a hint: entries before it are not found, and
+            then the count check returns None).
 
     Returns:
         (len(columns), M) float64, one row per column (contiguous), ``M = sum(counts)`` entries in record
@@ -110,12 +113,15 @@ def read_repeated(
     buf = np.frombuffer(data, dtype=np.uint8)
     total = int(sum(counts))
     if total == 0:
-        return np.zeros((0, len(columns)), dtype=np.float64)
+        return np.zeros((len(columns), 0), dtype=np.float64)
     if not layouts or not firsts:
         return None
     # The first occurrence of the first entry is at or before it, the last occurrence of the last entry at or
     # after it: every entry lies in between (a wrong guess only makes the range longer).
-    lo = max(data.find(firsts[0]) - 2, 0)
+    lo = data.find(firsts[0], search_from) - 2
+    if lo < -2:
+        return None
+    lo = max(lo, 0)
     hi = data.rfind(last) + len(last) if last is not None else len(data)
     if hi < lo:
         return None
@@ -191,6 +197,9 @@ def _entry_dtype(layout: Layout) -> np.dtype[np.void]:
 def _fill(out: NDArrayF64, records: np.ndarray, columns: Sequence[str], rows: NDArrayI64 | slice) -> None:
     """``out[c, rows] = records[columns[c]]`` for the columns the records have (the others stay 0)."""
     names = records.dtype.names or ()
+    scatter = not isinstance(rows, slice)
     for column, name in enumerate(columns):
         if name in names:
-            out[column, rows] = records[name]
+            # A scatter from an unaligned field of another dtype takes numpy's slow casting path: convert first
+            # (about twice as fast; f4 -> f8 is exact).
+            out[column, rows] = records[name].astype(np.float64) if scatter else records[name]
