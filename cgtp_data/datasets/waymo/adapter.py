@@ -190,7 +190,8 @@ def scenario_to_scene(
     if take_times < num_steps:
         timestamps[take_times:] = timestamps[take_times - 1] + STEP_S * np.arange(1, num_steps - take_times + 1)
 
-    states = _states(scenario, data, num_proto_steps)  # (N, S, 8)
+    states_end = _end_of_states(scenario, data)
+    states = _states(scenario, data, num_proto_steps, states_end)  # (N, S, 8)
     tracks = _make_tracks(tracks_pb, states[:, first : first + take], num_steps, t_obs)
     order_by_future = has_future and (options.split == "train" or options.relation_oracle)
     agent_a, agent_b, relation, pair_extra = choose_pair(
@@ -201,7 +202,7 @@ def scenario_to_scene(
     lane_graph = None
     if options.use_map:
         lane_graph = build_lane_graph(
-            scenario, current, scene_id, data, index_bike_lanes=cyclist, points_from=_end_of_states(scenario, data)
+            scenario, current, scene_id, data, index_bike_lanes=cyclist, points_from=states_end or 0
         )
 
     extra = {
@@ -229,24 +230,28 @@ def scenario_to_scene(
     )
 
 
-def _end_of_states(scenario: Any, data: bytes | None) -> int:
-    """Byte offset in ``data`` just past the last track's last state of a ``ScenarioLite`` (0 if unknown).
+def _end_of_states(scenario: Any, data: bytes | None) -> int | None:
+    """Byte offset in ``data`` just past the last track's last state of a ``ScenarioLite`` (None if unknown).
 
-    Writers serialize a ``Scenario``'s fields in field-number order, so the map (field 8) follows the tracks
-    (field 2): the search for the first lane point can start there instead of at byte 0 (a bytes.find over
-    ~0.7 MB of states otherwise). Only a hint: :func:`_lane_points` searches from 0 when it is wrong.
+    The state decoder's search bound, and a hint for the lane points: writers serialize a ``Scenario``'s
+    fields in field-number order, so the map (field 8) follows the tracks (field 2), and the search for the
+    first lane point can start there rather than scan the ~0.7 MB of states (:func:`_lane_points` searches
+    from byte 0 again when the hint is wrong).
     """
     if data is None or not isinstance(scenario, proto.ScenarioLite) or not len(scenario.tracks):
-        return 0
+        return None
     states = scenario.tracks[-1].states
-    return max(data.rfind(states[-1]), 0) if len(states) else 0
+    return wire.end_of_last(data, states[-1]) if len(states) else None
 
 
-def _states(scenario: Any, data: bytes | None, num_steps: int) -> NDArrayF64:
-    """(N, S, 8) states of every track: from the record bytes when possible, else through protobuf."""
+def _states(scenario: Any, data: bytes | None, num_steps: int, end: int | None = None) -> NDArrayF64:
+    """(N, S, 8) states of every track: from the record bytes when possible, else through protobuf.
+
+    ``end``: :func:`_end_of_states` of ``scenario`` (None: unknown).
+    """
     if data is not None:
         lite = scenario if isinstance(scenario, proto.ScenarioLite) else proto.ScenarioLite.FromString(data)
-        states = state_array_lite(data, lite.tracks, num_steps)
+        states = state_array_lite(data, lite.tracks, num_steps, end)
         if states is None:
             states = state_array(data, len(lite.tracks), num_steps)
         if states is not None:

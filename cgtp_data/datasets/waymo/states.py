@@ -118,7 +118,9 @@ def state_array(data: bytes, num_tracks: int, num_steps: int) -> NDArrayF64 | No
     return out.reshape(num_tracks, num_steps, len(STATE_COLUMNS))
 
 
-def state_array_lite(data: bytes, tracks_lite: Sequence[Any], num_steps: int) -> NDArrayF64 | None:
+def state_array_lite(
+    data: bytes, tracks_lite: Sequence[Any], num_steps: int, end: int | None = None
+) -> NDArrayF64 | None:
     """(N, S, 8) float64 states read straight from the record bytes, or None (then use :func:`state_array`).
 
     The array is a view of an (8, N, S) C-ordered block: ``out[:, :, c]`` is contiguous.
@@ -126,7 +128,7 @@ def state_array_lite(data: bytes, tracks_lite: Sequence[Any], num_steps: int) ->
     ``tracks_lite`` are the record's ``proto.ScenarioLite`` tracks (their states left as bytes): they give the
     count of states per track and each track's first state, which :func:`wire.read_repeated` checks the
     entries it finds against. The layouts are sampled from every track's first and last state and all of
-    the first track's.
+    the first track's. ``end``: ``wire.end_of_last(data, last state)``, if the caller has it already.
     """
     per_track = [track.states for track in tracks_lite]  # each container once (every access builds one)
     if any(len(states) != num_steps for states in per_track):
@@ -139,7 +141,7 @@ def state_array_lite(data: bytes, tracks_lite: Sequence[Any], num_steps: int) ->
     if layouts is None:
         return None
     counts = [num_steps] * len(per_track)
-    values = wire.read_repeated(data, _STATES_TAG, layouts, counts, firsts, lasts[-1], STATE_COLUMNS)
+    values = wire.read_repeated(data, _STATES_TAG, layouts, counts, firsts, lasts[-1], STATE_COLUMNS, end=end)
     if values is None or not (values[_VALID_COLUMN] <= 1).all():
         return None
     # (8, N, S) in memory, so that each quantity of every track is one contiguous (N, S) block.

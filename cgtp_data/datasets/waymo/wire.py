@@ -71,7 +71,7 @@ def layout_of(payload: bytes, spec: FieldSpec) -> Layout | None:
 def sample_layouts(samples: Sequence[bytes], spec: FieldSpec, max_layouts: int = 8) -> list[Layout] | None:
     """The layouts of some sampled messages, one per distinct length (the first sample of each length), or
     None if one is not a fixed layout or there are more than ``max_layouts``. Another message of a sampled
-    length but another layout is caught by :func:`find_records` (it does not match, so the count is off)."""
+    length but another layout is caught by :func:`read_repeated` (it does not match, so the count is off)."""
     by_length: dict[int, Layout] = {}
     for payload in samples:
         if len(payload) in by_length:
@@ -92,6 +92,7 @@ def read_repeated(
     last: bytes | None,
     columns: Sequence[str],
     search_from: int = 0,
+    end: int | None = None,
 ) -> NDArrayF64 | None:
     """The fields ``columns`` of every entry of a repeated field, read straight from the record's bytes.
 
@@ -104,11 +105,12 @@ def read_repeated(
         columns: field names of the layouts, in output order.
         search_from: where the search for ``firsts[0]`` starts (a hint: entries before it are not found, and
             then the count check returns None).
+        end: :func:`end_of_last` of ``last``, if the caller has it already (the search is not repeated).
 
     Returns:
         (len(columns), M) float64, one row per column (contiguous), ``M = sum(counts)`` entries in record
-        order, 0.0 where an entry's layout lacks a field (the proto2 default); or None when the entries found are not exactly the repeated
-        field (see the module docstring).
+        order, 0.0 where an entry's layout lacks a field (the proto2 default); or None when the entries
+        found are not exactly the repeated field (see the module docstring).
     """
     buf = np.frombuffer(data, dtype=np.uint8)
     total = int(sum(counts))
@@ -122,7 +124,10 @@ def read_repeated(
     if lo < -2:
         return None
     lo = max(lo, 0)
-    hi = data.rfind(last) + len(last) if last is not None else len(data)
+    if end is not None:
+        hi = end
+    else:
+        hi = end_of_last(data, last) if last is not None else len(data)
     if hi < lo:
         return None
     cand = np.flatnonzero(buf[lo : hi - 1] == entry_tag) + lo
@@ -179,6 +184,11 @@ def read_repeated(
         _fill(out, records, columns, row_of[first : first + count])
         first += count
     return out
+
+
+def end_of_last(data: bytes, last: bytes) -> int:
+    """Byte offset just past the last occurrence of ``last`` in ``data`` (``len(last) - 1`` if none)."""
+    return data.rfind(last) + len(last)
 
 
 def _entry_dtype(layout: Layout) -> np.dtype[np.void]:
