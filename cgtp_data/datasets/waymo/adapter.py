@@ -536,9 +536,10 @@ def _lane_points(
         lasts = [polyline[-1] for polyline in with_points]
         layouts = wire.sample_layouts([*firsts, *lasts], _MAP_POINT_FIELDS)
         if layouts and all({"x", "y"} <= set(layout.fields) for layout in layouts):
-            for search_from in dict.fromkeys((points_from, 0)):
+            point_counts = counts.tolist()
+            for search_from in dict.fromkeys((points_from, 0)):  # the hint, then byte 0 (once if the same)
                 xy = wire.read_repeated(
-                    data, _POLYLINE_TAG, layouts, counts.tolist(), firsts, lasts[-1], ("x", "y"), search_from
+                    data, _POLYLINE_TAG, layouts, point_counts, firsts, lasts[-1], ("x", "y"), search_from=search_from
                 )
                 if xy is not None:
                     return np.ascontiguousarray(xy.T)

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from cgtp_data.config import FeatureConfig
-from cgtp_data.datasets.waymo import proto
+from cgtp_data.datasets.waymo import proto, wire
 from cgtp_data.datasets.waymo.adapter import build_lane_graph
 from cgtp_data.datasets.waymo.states import state_array_lite, state_array_protobuf
 from cgtp_data.features.sample import build_sample
@@ -146,3 +146,33 @@ def test_states_read_from_the_bytes_equal_protobuf_or_decline() -> None:
     expected = state_array_protobuf(proto.Scenario.FromString(data).tracks, NUM_STEPS)
     np.testing.assert_array_equal(scene.tracks[1].velocity_xy, expected[1, :, 3:5])
     assert scene.tracks[1].velocity_xy[40, 0] == 0.0 and scene.tracks[1].velocity_xy[41, 0] != 0.0
+
+
+@pytest.mark.unit
+def test_lane_points_found_when_the_map_precedes_the_tracks(monkeypatch: pytest.MonkeyPatch) -> None:
+    # The lane-point search starts after the last state (writers put the map, field 8, after the tracks, field
+    # 2). A record with the map first must still read the same points: that search declines, the next one
+    # starts from byte 0.
+    scenario = build_scenario(_junction_spec())
+    map_first = proto.Scenario()
+    map_first.map_features.extend(scenario.map_features)
+    rest = proto.Scenario()
+    rest.CopyFrom(scenario)
+    rest.ClearField("map_features")
+    data = bytes(map_first.SerializeToString()) + bytes(rest.SerializeToString())  # merges into one Scenario
+    assert proto.Scenario.FromString(data) == scenario
+    searches: list[int] = []
+    read_repeated = wire.read_repeated
+
+    def spy(*args, search_from: int = 0, **kwargs):  # type: ignore[no-untyped-def]
+        if args[1] == 0x42:  # the polyline tag
+            searches.append(search_from)
+        return read_repeated(*args, search_from=search_from, **kwargs)
+
+    monkeypatch.setattr(wire, "read_repeated", spy)
+    fast = load(data).lane_graph
+    slow = build_lane_graph(proto.Scenario.FromString(data), 10, "m")
+    assert fast is not None and fast.lane_ids == slow.lane_ids
+    for lane_id in fast.lane_ids:
+        np.testing.assert_array_equal(fast.lane(lane_id).centerline, slow.lane(lane_id).centerline)
+    assert len(searches) == 2 and searches[0] > 0 and searches[1] == 0
