@@ -28,6 +28,7 @@ from cgtp_data.types import NDArrayF64
 
 STATE_COLUMNS: Final = ("center_x", "center_y", "heading", "velocity_x", "velocity_y", "length", "width", "valid")
 """Columns of the (N, S, 8) state array, in order."""
+_VALID_COLUMN: Final = STATE_COLUMNS.index("valid")
 
 MAX_LAYOUTS: Final = 8
 """More distinct state lengths than this in one record: take the protobuf path."""
@@ -117,40 +118,34 @@ def state_array(data: bytes, num_tracks: int, num_steps: int) -> NDArrayF64 | No
     return out.reshape(num_tracks, num_steps, len(STATE_COLUMNS))
 
 
-def state_array_lite(data: bytes, tracks_lite: Sequence[Any], num_steps: int) -> NDArrayF64 | None:
+def state_array_lite(
+    data: bytes, tracks_lite: Sequence[Any], num_steps: int, end: int | None = None
+) -> NDArrayF64 | None:
     """(N, S, 8) float64 states read straight from the record bytes, or None (then use :func:`state_array`).
 
+    The array is a view of an (8, N, S) C-ordered block: ``out[:, :, c]`` is contiguous.
+
     ``tracks_lite`` are the record's ``proto.ScenarioLite`` tracks (their states left as bytes): they give the
-    count of states per track and each track's first state, which :func:`wire.find_records` checks the
+    count of states per track and each track's first state, which :func:`wire.read_repeated` checks the
     entries it finds against. The layouts are sampled from every track's first and last state and all of
-    the first track's.
+    the first track's. ``end``: ``wire.end_of_last(data, last state)``, if the caller has it already.
     """
-    counts = [len(track.states) for track in tracks_lite]
-    if any(c != num_steps for c in counts):
+    per_track = [track.states for track in tracks_lite]  # each container once (every access builds one)
+    if any(len(states) != num_steps for states in per_track):
         return None
-    if not counts or num_steps == 0:
-        return np.zeros((len(counts), num_steps, len(STATE_COLUMNS)), dtype=np.float64)
-    firsts = [track.states[0] for track in tracks_lite]
-    samples = [*firsts, *(track.states[-1] for track in tracks_lite), *tracks_lite[0].states]
-    layouts = wire.sample_layouts(samples, _FIELDS, MAX_LAYOUTS)
+    if not per_track or num_steps == 0:
+        return np.zeros((len(per_track), num_steps, len(STATE_COLUMNS)), dtype=np.float64)
+    firsts = [states[0] for states in per_track]
+    lasts = [states[-1] for states in per_track]
+    layouts = wire.sample_layouts([*firsts, *lasts, *per_track[0]], _FIELDS, MAX_LAYOUTS)
     if layouts is None:
         return None
-    found = wire.find_records(data, _STATES_TAG, layouts, counts, firsts, tracks_lite[-1].states[-1])
-    if found is None:
+    counts = [num_steps] * len(per_track)
+    values = wire.read_repeated(data, _STATES_TAG, layouts, counts, firsts, lasts[-1], STATE_COLUMNS, end=end)
+    if values is None or not (values[_VALID_COLUMN] <= 1).all():
         return None
-    pos, which = found
-    columns = np.zeros((len(STATE_COLUMNS), len(pos)), dtype=np.float64)  # column-major: contiguous writes
-    for k, layout in enumerate(layouts):
-        members = np.flatnonzero(which == k) if len(layouts) > 1 else slice(None)
-        at = pos[members]
-        for column, name in enumerate(STATE_COLUMNS):
-            if name in layout.fields:
-                offset, _, fmt = layout.fields[name]
-                values = wire.gather(data, at + offset + 1, fmt)
-                if name == "valid" and not (values <= 1).all():
-                    return None
-                columns[column, members] = values
-    return columns.T.reshape(len(counts), num_steps, len(STATE_COLUMNS))
+    # (8, N, S) in memory, so that each quantity of every track is one contiguous (N, S) block.
+    return values.reshape(len(STATE_COLUMNS), len(per_track), num_steps).transpose(1, 2, 0)
 
 
 def state_array_protobuf(tracks_pb: Sequence[Any], num_steps: int) -> NDArrayF64:
