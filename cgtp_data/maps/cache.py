@@ -34,7 +34,7 @@ from typing import Any, Final
 
 import numpy as np
 
-from cgtp_data.maps.lane_graph import LaneGraph, LaneSegment, TurnDirection
+from cgtp_data.maps.lane_graph import LaneColumns, LaneGraph, TurnDirection
 
 logger = logging.getLogger(__name__)
 
@@ -158,8 +158,6 @@ def graph_from_arrays(arrays: dict[str, np.ndarray], map_id: str) -> ParsedMap:
             raise ValueError(f"{values} do not match {count}")
     if not set(arrays["turn"].tolist()) <= set(_TURN_OF_CODE):
         raise ValueError("unknown turn code")
-    ends = np.cumsum(num_points)
-    starts, ends_list = (ends - num_points).tolist(), ends.tolist()
     succ, pred = arrays["successors"].tolist(), arrays["predecessors"].tolist()
     succ_end = np.cumsum(arrays["num_successors"])
     succ_start, succ_end_list = (succ_end - arrays["num_successors"]).tolist(), succ_end.tolist()
@@ -169,12 +167,19 @@ def graph_from_arrays(arrays: dict[str, np.ndarray], map_id: str) -> ParsedMap:
     right = [v if ok else None for v, ok in zip(arrays["right"].tolist(), arrays["has_right"].tolist(), strict=True)]
     inter, control = arrays["is_intersection"].tolist(), arrays["has_traffic_control"].tolist()
     turn = [_TURN_OF_CODE[c] for c in arrays["turn"].tolist()]
-    lanes = [
-        LaneSegment(ids[k], points[starts[k] : ends_list[k]], tuple(succ[succ_start[k] : succ_end_list[k]]),
-                    tuple(pred[pred_start[k] : pred_end_list[k]]), left[k], right[k], inter[k], control[k], turn[k])
-        for k in range(n)
-    ]
-    return ParsedMap(LaneGraph(lanes, map_id=map_id), tuple(str(s) for s in arrays["notes"].tolist()))
+    columns = LaneColumns(
+        lane_ids=ids,
+        points=points,
+        num_points=num_points,
+        successors=[tuple(succ[a:b]) for a, b in zip(succ_start, succ_end_list, strict=True)],
+        predecessors=[tuple(pred[a:b]) for a, b in zip(pred_start, pred_end_list, strict=True)],
+        left_neighbor=left,
+        right_neighbor=right,
+        is_intersection=inter,
+        has_traffic_control=control,
+        turn_direction=turn,
+    )
+    return ParsedMap(LaneGraph.from_columns(columns, map_id=map_id), tuple(str(s) for s in arrays["notes"].tolist()))
 
 
 def _entry_path(cache_dir: Path, parser: str, key: str) -> Path:

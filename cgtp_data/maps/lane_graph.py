@@ -6,6 +6,7 @@ shared (read-only) by every scene of that map inside a worker.
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from enum import Enum, unique
@@ -80,6 +81,36 @@ class LaneCandidate:
     direction_rad: float
 
 
+_TURN_CODE: Final = {TurnDirection.NONE: 0, TurnDirection.LEFT: 1, TurnDirection.RIGHT: -1}
+
+
+@dataclass(frozen=True, eq=False)
+class LaneColumns:
+    """A map's lanes column-wise: what a reader that already holds its lanes as arrays hands to
+    :meth:`LaneGraph.from_columns` (no ``LaneSegment`` per lane is built until one is asked for).
+
+    Attributes:
+        lane_ids: (L,) lane ids, in any order.
+        points: (P, 2) float64, metres, world frame: every lane's centerline, lanes in ``lane_ids`` order.
+        num_points: (L,) int64, points per lane (summing to P).
+        successors / predecessors: per lane, the linked lane ids.
+        left_neighbor / right_neighbor: per lane, an adjacent lane id or None.
+        is_intersection / has_traffic_control: per lane flags.
+        turn_direction: per lane.
+    """
+
+    lane_ids: Sequence[int]
+    points: NDArrayF64
+    num_points: NDArrayI64
+    successors: Sequence[tuple[int, ...]]
+    predecessors: Sequence[tuple[int, ...]]
+    left_neighbor: Sequence[int | None]
+    right_neighbor: Sequence[int | None]
+    is_intersection: Sequence[bool]
+    has_traffic_control: Sequence[bool]
+    turn_direction: Sequence[TurnDirection]
+
+
 class LaneGraph:
     """Lane segments indexed by id, with successor links and a spatial index.
 
@@ -96,19 +127,92 @@ class LaneGraph:
 
     def __init__(self, lanes: Iterable[LaneSegment], map_id: str = "", unindexed_lane_ids: Iterable[int] = ()) -> None:
         self.map_id = map_id
-        self.unindexed_lane_ids = frozenset(unindexed_lane_ids)
-        self._lanes: dict[int, LaneSegment] = {}
-        self._length_cache: dict[int, float] = {}
-        centerlines: dict[int, NDArrayF64] = {}
+        seen: set[int] = set()
+        segments: list[LaneSegment] = []
+        centerlines: list[NDArrayF64] = []
         for lane in lanes:
-            if lane.lane_id in self._lanes:
+            if lane.lane_id in seen:
                 raise MapFormatError(f"{map_id}: duplicate lane id {lane.lane_id}")
             cl = np.asarray(lane.centerline, dtype=np.float64)
             if cl.ndim != 2 or cl.shape[0] < 2 or cl.shape[1] != 2:
                 raise self._degenerate(lane.lane_id, cl.shape)
-            self._lanes[lane.lane_id] = lane
-            centerlines[lane.lane_id] = cl
-        self._build_index(centerlines)  # also rejects non-finite points, in one pass over the whole map
+            seen.add(lane.lane_id)
+            segments.append(lane)
+            centerlines.append(cl)
+        columns = LaneColumns(
+            lane_ids=[ln.lane_id for ln in segments],
+            points=np.concatenate(centerlines) if centerlines else np.zeros((0, 2)),
+            num_points=np.fromiter(map(len, centerlines), dtype=np.int64, count=len(centerlines)),
+            successors=[ln.successors for ln in segments],
+            predecessors=[ln.predecessors for ln in segments],
+            left_neighbor=[ln.left_neighbor for ln in segments],
+            right_neighbor=[ln.right_neighbor for ln in segments],
+            is_intersection=[ln.is_intersection for ln in segments],
+            has_traffic_control=[ln.has_traffic_control for ln in segments],
+            turn_direction=[ln.turn_direction for ln in segments],
+        )
+        self._setup(columns, frozenset(unindexed_lane_ids), segments)
+
+    @classmethod
+    def from_columns(cls, columns: LaneColumns, map_id: str = "", unindexed_lane_ids: Iterable[int] = ()) -> LaneGraph:
+        """The graph of lanes given column-wise; the same graph as ``LaneGraph(segments)`` of the same lanes.
+
+        Raises:
+            MapFormatError: duplicate ids, a lane with fewer than 2 points, non-finite points, or
+                columns of different lengths.
+        """
+        graph = cls.__new__(cls)
+        graph.map_id = map_id
+        ids = list(columns.lane_ids)
+        n = len(ids)
+        lengths = {len(c) for c in (columns.num_points, columns.successors, columns.predecessors,
+                                    columns.left_neighbor, columns.right_neighbor, columns.is_intersection,
+                                    columns.has_traffic_control, columns.turn_direction)}
+        points = np.asarray(columns.points, dtype=np.float64)
+        if lengths != {n} or points.ndim != 2 or points.shape[1:] != (2,) or (
+            int(np.sum(columns.num_points)) != len(points)
+        ):
+            raise MapFormatError(f"{map_id}: lane columns of inconsistent lengths")
+        if len(set(ids)) != n:
+            seen: set[int] = set()
+            for lane_id in ids:
+                if lane_id in seen:
+                    raise MapFormatError(f"{map_id}: duplicate lane id {lane_id}")
+                seen.add(lane_id)
+        num_points = np.asarray(columns.num_points, dtype=np.int64)
+        if n and int(num_points.min()) < 2:
+            k = int(np.argmin(num_points))
+            raise graph._degenerate(ids[k], (int(num_points[k]), 2))
+        graph._setup(dataclasses.replace(columns, lane_ids=ids, points=points, num_points=num_points),
+                     frozenset(unindexed_lane_ids), None)
+        return graph
+
+    def _setup(self, columns: LaneColumns, unindexed: frozenset[int], segments: list[LaneSegment] | None) -> None:
+        """Everything but validation: lanes in id order, their flags as arrays, the spatial index."""
+        self.unindexed_lane_ids = unindexed
+        self._length_cache: dict[int, float] = {}
+        ids = list(columns.lane_ids)
+        order = sorted(range(len(ids)), key=ids.__getitem__)
+        num_points = np.asarray(columns.num_points, dtype=np.int64)
+        points = columns.points
+        if order != list(range(len(ids))):
+            # Lanes in id order (a file may list them in any order): gather each lane's run of points.
+            first = (np.cumsum(num_points) - num_points)[order]
+            num_points = num_points[order]
+            run_start = np.cumsum(num_points) - num_points
+            idx = np.repeat(first - run_start, num_points) + np.arange(int(num_points.sum()), dtype=np.int64)
+            points = points[idx]
+        self._ids_sorted: list[int] = [ids[k] for k in order]
+        self._successors: list[tuple[int, ...]] = [tuple(columns.successors[k]) for k in order]
+        self._columns = columns
+        self._order = order
+        self._segments: list[LaneSegment | None] = (
+            [segments[k] for k in order] if segments is not None else [None] * len(order)
+        )
+        self._is_intersection = np.array([bool(columns.is_intersection[k]) for k in order], dtype=bool)
+        self._has_traffic_control = np.array([bool(columns.has_traffic_control[k]) for k in order], dtype=bool)
+        self._turn_code = np.array([_TURN_CODE[columns.turn_direction[k]] for k in order], dtype=np.int64)
+        self._build_index(points, num_points)  # also rejects non-finite points, in one pass over the whole map
 
     def _degenerate(self, lane_id: int, shape: tuple[int, ...]) -> MapFormatError:
         return MapFormatError(
@@ -118,28 +222,51 @@ class LaneGraph:
 
     # ----------------------------------------------------------------------------- access
     def __len__(self) -> int:
-        return len(self._lanes)
+        return len(self._ids_sorted)
 
     def __contains__(self, lane_id: object) -> bool:
-        return lane_id in self._lanes
+        return lane_id in self._position
 
     def lane(self, lane_id: int) -> LaneSegment:
-        return self._lanes[lane_id]
+        """The segment of ``lane_id`` (built on first use for a graph made :meth:`from_columns`).
+
+        Raises:
+            KeyError: no such lane.
+        """
+        k = self._position[lane_id]
+        segment = self._segments[k]
+        if segment is None:
+            j = self._order[k]
+            c = self._columns
+            first = self._point_first[k]
+            segment = self._segments[k] = LaneSegment(
+                lane_id,
+                self._points[first : first + self._point_count[k]],
+                tuple(c.successors[j]),
+                tuple(c.predecessors[j]),
+                c.left_neighbor[j],
+                c.right_neighbor[j],
+                bool(c.is_intersection[j]),
+                bool(c.has_traffic_control[j]),
+                c.turn_direction[j],
+            )
+        return segment
 
     @property
     def lane_ids(self) -> list[int]:
         """All lane ids, sorted."""
-        return sorted(self._lanes)
+        return list(self._ids_sorted)
 
     def lanes(self) -> Sequence[LaneSegment]:
-        return [self._lanes[i] for i in self.lane_ids]
+        return [self.lane(i) for i in self._ids_sorted]
 
     def lane_length_m(self, lane_id: int) -> float:
-        """Centerline length of a lane, metres (cached: the DFS asks for it per expansion)."""
-        length = self._length_cache.get(lane_id)
-        if length is None:
-            length = self._length_cache[lane_id] = self._lanes[lane_id].length_m
-        return length
+        """Centerline length of a lane, metres (computed for every lane when the graph is built).
+
+        Raises:
+            KeyError: no such lane.
+        """
+        return self._length_cache[lane_id]
 
     def arc_lengths_m(self, lane_id: int) -> NDArrayF64:
         """(N,) float64 arc length of each centerline point from the lane's start, metres."""
@@ -165,13 +292,15 @@ class LaneGraph:
 
     def successors(self, lane_id: int) -> tuple[int, ...]:
         """Successor ids that exist in this map (dangling references are dropped)."""
-        return tuple(s for s in self._lanes[lane_id].successors if s in self._lanes)
+        position = self._position
+        return tuple(s for s in self._successors[position[lane_id]] if s in position)
 
     # ----------------------------------------------------------------------------- index
-    def _build_index(self, centerline_of: dict[int, NDArrayF64]) -> None:
+    def _build_index(self, points: NDArrayF64, num_points: NDArrayI64) -> None:
+        """Index the centerlines: ``points`` (P, 2) of the lanes in id order, ``num_points`` (L,) per lane."""
         # Vectorised over all segments of the map (a per-segment Python loop cost milliseconds per
         # map, too much for Argoverse 2, where every scenario brings its own map).
-        ids = self.lane_ids
+        ids = self._ids_sorted
         self._index_lane_ids: NDArrayI64 = np.asarray(ids, dtype=np.int64)
         if not ids:
             self._seg_start = np.zeros((0, 2))
@@ -181,13 +310,10 @@ class LaneGraph:
             self._set_cells(np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64))
             self._set_points(np.zeros((0, 2)), np.zeros(0, dtype=np.int64), np.zeros(0), np.zeros(0))
             return
-        centerlines = [centerline_of[lid] for lid in ids]
-        num_points = np.fromiter((len(cl) for cl in centerlines), dtype=np.int64, count=len(ids))
-        points = np.concatenate(centerlines)
         finite = np.isfinite(points).all(axis=1)
         if not finite.all():
             bad_lane = int(np.searchsorted(np.cumsum(num_points), np.argmin(finite), side="right"))
-            raise self._degenerate(ids[bad_lane], centerlines[bad_lane].shape)
+            raise self._degenerate(ids[bad_lane], (int(num_points[bad_lane]), 2))
         # Segment i joins points i and i + 1, except across the boundary between two lanes.
         within_lane = np.ones(len(points) - 1, dtype=bool)
         within_lane[np.cumsum(num_points)[:-1] - 1] = False
@@ -334,9 +460,6 @@ class LaneGraph:
 
     def flags(self, lane_ids: NDArrayI64) -> tuple[NDArrayBool, NDArrayI64, NDArrayBool]:
         """(is_intersection, turn_code, has_traffic_control) for each lane id."""
-        lanes = [self._lanes[int(i)] for i in lane_ids]
-        return (
-            np.array([ln.is_intersection for ln in lanes], dtype=bool),
-            np.array([ln.turn_direction.code for ln in lanes], dtype=np.int64),
-            np.array([ln.has_traffic_control for ln in lanes], dtype=bool),
-        )
+        position = self._position
+        k = np.fromiter((position[int(i)] for i in lane_ids), dtype=np.int64, count=len(lane_ids))
+        return self._is_intersection[k], self._turn_code[k], self._has_traffic_control[k]

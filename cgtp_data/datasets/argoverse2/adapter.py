@@ -153,18 +153,17 @@ class Argoverse2Adapter(DatasetAdapter):
         num_tracks = len(track_names)
         # One flat (track, step) index for all the scatters: half the cost of 2-d fancy indexing.
         cell = track_codes.astype(np.intp) * num_steps + timestep
-        xy = np.zeros((num_tracks * num_steps, 2), dtype=np.float64)
-        valid = np.zeros(num_tracks * num_steps, dtype=bool)
-        heading_rad = np.zeros(num_tracks * num_steps, dtype=np.float64)
-        velocity = np.zeros((num_tracks * num_steps, 2), dtype=np.float64)
-        xy[cell, 0] = px
-        xy[cell, 1] = py
-        valid[cell] = True
-        heading_rad[cell] = heading
-        velocity[cell, 0] = vx
-        velocity[cell, 1] = vy
-        xy, velocity = xy.reshape(num_tracks, num_steps, 2), velocity.reshape(num_tracks, num_steps, 2)
-        valid, heading_rad = valid.reshape(num_tracks, num_steps), heading_rad.reshape(num_tracks, num_steps)
+        xy = np.zeros((num_tracks, num_steps, 2), dtype=np.float64)
+        valid = np.zeros((num_tracks, num_steps), dtype=bool)
+        heading_rad = np.zeros((num_tracks, num_steps), dtype=np.float64)
+        velocity = np.zeros((num_tracks, num_steps, 2), dtype=np.float64)
+        xy_cells, velocity_cells = xy.reshape(-1, 2), velocity.reshape(-1, 2)  # views of the zeroed grids
+        xy_cells[cell, 0] = px
+        xy_cells[cell, 1] = py
+        valid.reshape(-1)[cell] = True
+        heading_rad.reshape(-1)[cell] = heading
+        velocity_cells[cell, 0] = vx
+        velocity_cells[cell, 1] = vy
         if int(valid.sum()) != len(timestep):
             raise RawDataError(f"{name}: duplicate (track_id, timestep) rows")
 

@@ -40,7 +40,7 @@ from typing import Any, Final
 import numpy as np
 
 from cgtp_data.errors import MapFormatError, MissingMapError
-from cgtp_data.maps.lane_graph import LaneGraph, LaneSegment, TurnDirection
+from cgtp_data.maps.lane_graph import LaneColumns, LaneGraph, TurnDirection
 from cgtp_data.types import NDArrayBool, NDArrayF64, NDArrayI64
 
 logger = logging.getLogger(__name__)
@@ -316,32 +316,18 @@ def _build_graph(cols: _LaneColumns, source: str) -> LaneGraph:
     except (TypeError, ValueError) as exc:
         raise MapFormatError(f"{source}: a centerline coordinate is not a number: {exc}") from exc
     turns = turn_directions(turn_heading_change_rad(points, num_points), np.asarray(cols.is_intersection, dtype=bool))
-    ends = np.cumsum(num_points).tolist()
-    centerlines = [points[start:end] for start, end in zip([0, *ends[:-1]], ends, strict=True)]
-    lanes = [
-        LaneSegment(
-            lane_id=lane_id,
-            centerline=cl,
-            successors=succ,
-            predecessors=pred,
-            left_neighbor=left,
-            right_neighbor=right,
-            is_intersection=inter,
-            has_traffic_control=False,
-            turn_direction=turn,
-        )
-        for lane_id, cl, succ, pred, left, right, inter, turn in zip(
-            cols.ids,
-            centerlines,
-            cols.successors,
-            cols.predecessors,
-            cols.left,
-            cols.right,
-            cols.is_intersection,
-            turns,
-            strict=True,
-        )
-    ]
-    graph = LaneGraph(lanes, map_id=source)
-    logger.debug("%s: %d lane segments, %d centerline points", source, len(lanes), len(points))
+    lanes = LaneColumns(
+        lane_ids=cols.ids,
+        points=points,
+        num_points=num_points,
+        successors=cols.successors,
+        predecessors=cols.predecessors,
+        left_neighbor=cols.left,
+        right_neighbor=cols.right,
+        is_intersection=cols.is_intersection,
+        has_traffic_control=[False] * len(cols.ids),
+        turn_direction=turns,
+    )
+    graph = LaneGraph.from_columns(lanes, map_id=source)
+    logger.debug("%s: %d lane segments, %d centerline points", source, len(graph), len(points))
     return graph

@@ -24,7 +24,7 @@ from cgtp_data.datasets.waymo.relation import AgentPath, PairRelation, classify_
 from cgtp_data.datasets.waymo.states import STATE_COLUMNS, state_array, state_array_lite, state_array_protobuf
 from cgtp_data.datasets.waymo.tfrecord import read_record, scan_records
 from cgtp_data.errors import MapFormatError, RawDataError, SceneError
-from cgtp_data.maps.lane_graph import LaneGraph, LaneSegment
+from cgtp_data.maps.lane_graph import LaneColumns, LaneGraph
 from cgtp_data.maps.lane_topology import lane_flags
 from cgtp_data.scene import DatasetName, ObjectType, Scene, Track
 from cgtp_data.types import NDArrayBool, NDArrayF64, NDArrayI64
@@ -489,35 +489,32 @@ def build_lane_graph(
         [[index_of[i] for i in pred if i in index_of] for pred in predecessors],
         [[index_of[i] for i in succ if i in index_of] for succ in successors],
     )
-    ends = np.cumsum(counts)
-    starts = (ends - counts).tolist()
-    lanes = []
-    for lane_id, lane, start, stop, succ, pred, inter, turn in zip(
-        lane_ids, lanes_pb, starts, ends.tolist(), successors, predecessors, junction.tolist(), turns, strict=True
-    ):
-        left, right = lane.left_neighbors, lane.right_neighbors
-        lanes.append(
-            LaneSegment(
-                lane_id=lane_id,
-                centerline=points[start:stop],
-                successors=succ,
-                predecessors=pred,
-                left_neighbor=int(left[0].feature_id) if len(left) else None,
-                right_neighbor=int(right[0].feature_id) if len(right) else None,
-                is_intersection=inter,
-                has_traffic_control=lane_id in controlled,
-                turn_direction=turn,
-            )
-        )
+    lanes = LaneColumns(
+        lane_ids=lane_ids,
+        points=points,
+        num_points=counts,
+        successors=successors,
+        predecessors=predecessors,
+        left_neighbor=[_first_neighbor(ln.left_neighbors) for ln in lanes_pb],
+        right_neighbor=[_first_neighbor(ln.right_neighbors) for ln in lanes_pb],
+        is_intersection=junction.tolist(),
+        has_traffic_control=[lane_id in controlled for lane_id in lane_ids],
+        turn_direction=turns,
+    )
     bike = (
         ()
         if index_bike_lanes
         else [i for i, lane in zip(lane_ids, lanes_pb, strict=True) if int(lane.type) == proto.LANE_TYPE_BIKE]
     )
     try:
-        return LaneGraph(lanes, map_id=map_id, unindexed_lane_ids=bike)
+        return LaneGraph.from_columns(lanes, map_id=map_id, unindexed_lane_ids=bike)
     except MapFormatError as exc:
         raise MapFormatError(f"scenario {map_id}: {exc}") from exc
+
+
+def _first_neighbor(neighbors: Sequence[Any]) -> int | None:
+    """The id of the first of a lane's left (or right) neighbours, or None."""
+    return int(neighbors[0].feature_id) if len(neighbors) else None
 
 
 def _lane_points(
