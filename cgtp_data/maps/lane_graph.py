@@ -110,6 +110,25 @@ class LaneColumns:
     has_traffic_control: Sequence[bool]
     turn_direction: Sequence[TurnDirection]
 
+    @classmethod
+    def of_segments(
+        cls, segments: Sequence[LaneSegment], centerlines: Sequence[NDArrayF64] | None = None
+    ) -> LaneColumns:
+        """The columns of ``segments`` (``centerlines``: their (N, 2) float64 centerlines, if already at hand)."""
+        lines = [np.asarray(s.centerline, dtype=np.float64) for s in segments] if centerlines is None else centerlines
+        return cls(
+            lane_ids=[s.lane_id for s in segments],
+            points=np.concatenate(lines) if lines else np.zeros((0, 2)),
+            num_points=np.fromiter(map(len, lines), dtype=np.int64, count=len(lines)),
+            successors=[s.successors for s in segments],
+            predecessors=[s.predecessors for s in segments],
+            left_neighbor=[s.left_neighbor for s in segments],
+            right_neighbor=[s.right_neighbor for s in segments],
+            is_intersection=[s.is_intersection for s in segments],
+            has_traffic_control=[s.has_traffic_control for s in segments],
+            turn_direction=[s.turn_direction for s in segments],
+        )
+
 
 class LaneGraph:
     """Lane segments indexed by id, with successor links and a spatial index.
@@ -139,19 +158,7 @@ class LaneGraph:
             seen.add(lane.lane_id)
             segments.append(lane)
             centerlines.append(cl)
-        columns = LaneColumns(
-            lane_ids=[ln.lane_id for ln in segments],
-            points=np.concatenate(centerlines) if centerlines else np.zeros((0, 2)),
-            num_points=np.fromiter(map(len, centerlines), dtype=np.int64, count=len(centerlines)),
-            successors=[ln.successors for ln in segments],
-            predecessors=[ln.predecessors for ln in segments],
-            left_neighbor=[ln.left_neighbor for ln in segments],
-            right_neighbor=[ln.right_neighbor for ln in segments],
-            is_intersection=[ln.is_intersection for ln in segments],
-            has_traffic_control=[ln.has_traffic_control for ln in segments],
-            turn_direction=[ln.turn_direction for ln in segments],
-        )
-        self._setup(columns, frozenset(unindexed_lane_ids), segments)
+        self._setup(LaneColumns.of_segments(segments, centerlines), frozenset(unindexed_lane_ids), segments)
 
     @classmethod
     def from_columns(cls, columns: LaneColumns, map_id: str = "", unindexed_lane_ids: Iterable[int] = ()) -> LaneGraph:

@@ -29,18 +29,7 @@ def _segments() -> list[LaneSegment]:
 
 
 def _columns(segments: list[LaneSegment]) -> LaneColumns:
-    return LaneColumns(
-        lane_ids=[s.lane_id for s in segments],
-        points=np.concatenate([s.centerline for s in segments]),
-        num_points=np.array([len(s.centerline) for s in segments]),
-        successors=[s.successors for s in segments],
-        predecessors=[s.predecessors for s in segments],
-        left_neighbor=[s.left_neighbor for s in segments],
-        right_neighbor=[s.right_neighbor for s in segments],
-        is_intersection=[s.is_intersection for s in segments],
-        has_traffic_control=[s.has_traffic_control for s in segments],
-        turn_direction=[s.turn_direction for s in segments],
-    )
+    return LaneColumns.of_segments(segments)
 
 
 def test_same_graph_as_from_segments() -> None:
