@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import weakref
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -44,18 +43,13 @@ def lane_flag_bits(graph: LaneGraph, lane_id: int) -> int:
     return bits
 
 
-_flag_cache: weakref.WeakKeyDictionary[LaneGraph, dict[int, int]] = weakref.WeakKeyDictionary()
-
-
-def _cached_flag_bits(graph: LaneGraph, lane_id: int) -> int:
-    """:func:`lane_flag_bits`, cached per graph (a path revisits the lanes of its neighbours)."""
-    cache = _flag_cache.get(graph)
-    if cache is None:
-        cache = _flag_cache[graph] = {}
-    bits = cache.get(lane_id)
-    if bits is None:
-        bits = cache[lane_id] = lane_flag_bits(graph, lane_id)
-    return bits
+def lane_flag_bits_array(graph: LaneGraph, lane_ids: Sequence[int]) -> NDArrayU8:
+    """(n,) uint8 :func:`lane_flag_bits` of each lane, from the graph's flag arrays in one pass."""
+    inter, turn, control = graph.flags(np.asarray(lane_ids, dtype=np.int64))
+    bits = np.where(inter, FLAG_INTERSECTION, 0) | np.where(control, FLAG_TRAFFIC_CONTROL, 0)
+    bits |= np.where(turn == TurnDirection.LEFT.code, FLAG_TURN_LEFT, 0)
+    bits |= np.where(turn == TurnDirection.RIGHT.code, FLAG_TURN_RIGHT, 0)
+    return bits.astype(np.uint8)
 
 
 _PATH_GAP_M = 1.0
@@ -128,8 +122,7 @@ def sample_paths_goals(
     xy[..., 1] = np.interp(flat, pc, points[:, 1]).reshape(n, num_goals)
     lane_k = np.searchsorted(starts, s, side="right") - 1
     seg_ids = np.asarray(lane_ids, dtype=np.int64)[lane_k]
-    lane_bits = [_cached_flag_bits(graph, lid) for lid in lane_ids]
-    flags = np.asarray(lane_bits, dtype=np.uint8)[lane_k]
+    flags = lane_flag_bits_array(graph, lane_ids)[lane_k]
     xy[~valid] = 0.0
     seg_ids[~valid] = -1
     flags[~valid] = 0

@@ -167,10 +167,6 @@ def crossing_pairs(
     l1, l2 = seg_lane[s1], seg_lane[s2]
     other = l1 != l2
     n = np.int64(len(num_points))
-    if linked:
-        pairs = np.asarray(linked, dtype=np.int64).reshape(-1, 2)
-        codes = np.concatenate([pairs[:, 0] * n + pairs[:, 1], pairs[:, 1] * n + pairs[:, 0]])
-        other &= ~np.isin(l1 * n + l2, codes)
     s1, s2, l1, l2 = s1[other], s2[other], l1[other], l2[other]
     px, py = a[s1, 0], a[s1, 1]
     rx, ry = b[s1, 0] - px, b[s1, 1] - py
@@ -188,6 +184,13 @@ def crossing_pairs(
     if not hit.any():
         return empty
     codes_hit = np.unique(np.minimum(l1[hit], l2[hit]) * n + np.maximum(l1[hit], l2[hit]))
+    if linked:
+        # Linked lanes are dropped from the few crossing pairs, not from every pair of chords sharing a cell.
+        pairs = np.asarray(linked, dtype=np.int64).reshape(-1, 2)
+        codes_linked = np.minimum(pairs[:, 0], pairs[:, 1]) * n + np.maximum(pairs[:, 0], pairs[:, 1])
+        codes_hit = codes_hit[~np.isin(codes_hit, codes_linked)]
+        if not codes_hit.size:
+            return empty
     return np.stack([codes_hit // n, codes_hit % n], axis=1)
 
 
