@@ -29,22 +29,9 @@ class LaneGoals:
     flags: NDArrayU8
 
 
-def lane_flag_bits(graph: LaneGraph, lane_id: int) -> int:
-    lane = graph.lane(lane_id)
-    bits = 0
-    if lane.is_intersection:
-        bits |= FLAG_INTERSECTION
-    if lane.has_traffic_control:
-        bits |= FLAG_TRAFFIC_CONTROL
-    if lane.turn_direction is TurnDirection.LEFT:
-        bits |= FLAG_TURN_LEFT
-    elif lane.turn_direction is TurnDirection.RIGHT:
-        bits |= FLAG_TURN_RIGHT
-    return bits
-
-
 def lane_flag_bits_array(graph: LaneGraph, lane_ids: Sequence[int]) -> NDArrayU8:
-    """(n,) uint8 :func:`lane_flag_bits` of each lane, from the graph's flag arrays in one pass."""
+    """(n,) uint8 ``FLAG_*`` bits of each lane (intersection, traffic control, left / right turn), in one pass
+    over the graph's flag arrays."""
     inter, turn, control = graph.flags(np.asarray(lane_ids, dtype=np.int64))
     bits = np.where(inter, FLAG_INTERSECTION, 0) | np.where(control, FLAG_TRAFFIC_CONTROL, 0)
     bits |= np.where(turn == TurnDirection.LEFT.code, FLAG_TURN_LEFT, 0)

@@ -32,7 +32,7 @@ class TurnDirection(Enum):
     @property
     def code(self) -> int:
         """-1 right, 0 none, +1 left: the value written into lane feature vectors."""
-        return {TurnDirection.NONE: 0, TurnDirection.LEFT: 1, TurnDirection.RIGHT: -1}[self]
+        return _TURN_CODE[self]
 
 
 @dataclass(frozen=True, eq=False)

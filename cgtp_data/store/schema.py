@@ -457,13 +457,10 @@ def _column_numpy(arr: pa.Array) -> np.ndarray:
         arr = arr.combine_chunks()
     if arr.null_count and pa.types.is_fixed_size_list(arr.type):  # a null label: NaN of its shape
         arr = pc.fill_null(arr, _nan_like(arr.type))
-    shape = [len(arr)]
-    t = arr.type
-    while pa.types.is_fixed_size_list(t):
-        shape.append(t.list_size)
-        t = t.value_type
+    inner, _ = _fixed_shape(arr.type)
+    shape = [len(arr), *inner]
     flat = arr
-    for _ in range(len(shape) - 1):
+    for _ in inner:
         flat = flat.flatten()
     if pa.types.is_dictionary(flat.type):
         flat = flat.cast(flat.type.value_type)
@@ -473,11 +470,7 @@ def _column_numpy(arr: pa.Array) -> np.ndarray:
 
 def _nan_like(t: pa.DataType) -> pa.Scalar:
     """A NaN-filled value of the nested fixed-size float list type ``t``."""
-    shape = []
-    leaf = t
-    while pa.types.is_fixed_size_list(leaf):
-        shape.append(leaf.list_size)
-        leaf = leaf.value_type
+    shape, _ = _fixed_shape(t)
     return pa.scalar(np.full(shape, np.nan).tolist(), type=t)
 
 

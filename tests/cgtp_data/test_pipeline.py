@@ -257,3 +257,21 @@ def test_a_degenerate_way_skips_one_lane_not_the_city(tmp_path: Path, jobs: int)
     assert summary.map_warnings == {str(path): 1}
     assert "map warnings 1 degenerate lane(s) skipped in 1 map file(s)" in summary.format()
     assert read_manifest(tmp_path / "store").map_warnings == summary.map_warnings
+
+
+def test_fewer_gc_passes_raises_thresholds_and_restores_them() -> None:
+    import gc
+
+    from cgtp_data.pipeline.chunks import CHUNK_GC_THRESHOLDS, fewer_gc_passes
+
+    old = gc.get_threshold()
+    try:
+        gc.set_threshold(700, 80, 10)  # generation 1 above the chunk's: kept, never lowered
+        with fewer_gc_passes():
+            assert gc.get_threshold() == (CHUNK_GC_THRESHOLDS[0], 80, CHUNK_GC_THRESHOLDS[2])
+        assert gc.get_threshold() == (700, 80, 10)
+        with pytest.raises(RuntimeError), fewer_gc_passes():
+            raise RuntimeError("a failing chunk")
+        assert gc.get_threshold() == (700, 80, 10)
+    finally:
+        gc.set_threshold(*old)

@@ -7,11 +7,19 @@ import itertools
 import numpy as np
 import pytest
 
-from cgtp_data.features.goals import lane_flag_bits, lane_flag_bits_array
+from cgtp_data.features.goals import lane_flag_bits_array
 from cgtp_data.maps.lane_graph import LaneGraph, LaneSegment, TurnDirection
+from cgtp_data.store.schema import FLAG_INTERSECTION, FLAG_TRAFFIC_CONTROL, FLAG_TURN_LEFT, FLAG_TURN_RIGHT
 from tests.builders import polyline
 
 pytestmark = pytest.mark.unit
+
+
+def _expected_bits(lane: LaneSegment) -> int:
+    bits = FLAG_INTERSECTION if lane.is_intersection else 0
+    bits |= FLAG_TRAFFIC_CONTROL if lane.has_traffic_control else 0
+    bits |= {TurnDirection.LEFT: FLAG_TURN_LEFT, TurnDirection.RIGHT: FLAG_TURN_RIGHT}.get(lane.turn_direction, 0)
+    return bits
 
 
 def test_flag_bits_array_equals_per_lane_bits() -> None:
@@ -25,5 +33,5 @@ def test_flag_bits_array_equals_per_lane_bits() -> None:
     ids = [100 - k for k in (3, 0, 11, 5, 5, 7)] + [lane.lane_id for lane in lanes]
     got = lane_flag_bits_array(graph, ids)
     assert got.dtype == np.uint8
-    assert got.tolist() == [lane_flag_bits(graph, i) for i in ids]
+    assert got.tolist() == [_expected_bits(graph.lane(i)) for i in ids]
     assert len(set(got.tolist())) == len(combos)  # every combination has its own bits

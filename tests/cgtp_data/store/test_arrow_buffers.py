@@ -15,6 +15,7 @@ from cgtp_data.store.arrow_buffers import (
     dictionary_string_array,
     leaf_array,
     numeric_array,
+    numpy_view,
     string_array,
 )
 
@@ -109,3 +110,17 @@ def test_building_a_batch_does_not_import_pandas() -> None:
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "False"
+
+
+def test_numpy_view_of_slices_chunks_and_dictionaries() -> None:
+    values = np.arange(20, dtype=np.float64) * 0.5
+    arr = pa.array(values)
+    np.testing.assert_array_equal(numpy_view(arr.slice(7, 9)), values[7:16])  # offset into the buffer
+    bits = np.random.default_rng(1).random(21) > 0.5
+    np.testing.assert_array_equal(numpy_view(pa.array(bits).slice(3, 13)), bits[3:16])  # offset inside a byte
+    chunked = pa.chunked_array([pa.array([1, 2], type=pa.int32()), pa.array([3], type=pa.int32())])
+    np.testing.assert_array_equal(numpy_view(chunked), [1, 2, 3])
+    codes = numpy_view(pa.array(["b", "a", "b"], type=pa.dictionary(pa.int32(), pa.string())))
+    np.testing.assert_array_equal(codes, [0, 1, 0])
+    with_null = numpy_view(pa.array([1.0, None, 3.0]))
+    assert with_null[0] == 1.0 and np.isnan(with_null[1])  # nulls: the to_numpy fallback
