@@ -82,10 +82,18 @@ def _duplicate_of(goals: LaneGoals, n_valid: int, kept: list[LaneGoals], kept_va
     Two paths are the same future lane when their candidates coincide (within ``_DUPLICATE_PATH_M``)
     over the shorter one's valid candidates: a 10 m stub duplicates the 160 m lane it starts.
     """
+    limit = _DUPLICATE_PATH_M**2
     for pos, other in enumerate(kept):
         n = min(n_valid, kept_valid[pos])
+        if not n:
+            continue
+        # Distinct lanes part most at their far end: test the last common candidate first, the same
+        # sum as the full test's, so rejecting on it never changes the answer; the rest only if it passes.
+        (ax, ay), (bx, by) = goals.xy[n - 1].tolist(), other.xy[n - 1].tolist()
+        if (ax - bx) * (ax - bx) + (ay - by) * (ay - by) >= limit:
+            continue
         d = goals.xy[:n] - other.xy[:n]
-        if n and float((d * d).sum(axis=1).max()) < _DUPLICATE_PATH_M**2:
+        if float((d * d).sum(axis=1).max()) < limit:
             return pos
     return None
 

@@ -19,6 +19,11 @@ from cgtp_data.types import NDArrayBool, NDArrayF64, NDArrayI64
 
 GRID_CELL_M: Final = 25.0
 """Side of a spatial-index cell; about one lane segment long, so a query touches few cells."""
+SCAN_MAX_SEGMENTS: Final = 16384
+"""Maps with at most this many centerline segments are searched by one scan of all segment boxes
+instead of a grid: cheaper to build, and a query returns only the segments near it, so below about
+16k segments it is faster too (an Argoverse 2 scenario's map: 700-1,600; a Waymo record's: about 10k;
+the synthetic small map: 8k; the 7,546-lane city map, 68k, keeps the grid). See benchmarks/README.md."""
 
 
 @unique
@@ -314,6 +319,7 @@ class LaneGraph:
             self._seg_end = np.zeros((0, 2))
             self._seg_lane = np.zeros(0, dtype=np.int64)
             self._seg_s0 = np.zeros(0)
+            self._scan_box = None
             self._set_cells(np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64))
             self._set_points(np.zeros((0, 2)), np.zeros(0, dtype=np.int64), np.zeros(0), np.zeros(0))
             return
@@ -337,14 +343,23 @@ class LaneGraph:
         lengths = np.add.reduceat(seg_len, first_seg)
         self._length_cache.update(zip(ids, lengths.tolist(), strict=True))
         self._set_points(points, num_points, self._seg_s0, lengths)
-        # Each segment goes into every cell its bounding box touches (unindexed lanes' segments into none).
-        lo = np.floor(np.minimum(self._seg_start, self._seg_end) / GRID_CELL_M).astype(np.int64)
-        hi = np.floor(np.maximum(self._seg_start, self._seg_end) / GRID_CELL_M).astype(np.int64)
-        span_y = hi[:, 1] - lo[:, 1] + 1
-        cells_per_seg = (hi[:, 0] - lo[:, 0] + 1) * span_y
+        seg_min = np.minimum(self._seg_start, self._seg_end)
+        seg_max = np.maximum(self._seg_start, self._seg_end)
+        indexed = None
         if self.unindexed_lane_ids:
             skip = np.isin(self._index_lane_ids, np.fromiter(self.unindexed_lane_ids, dtype=np.int64))
-            cells_per_seg = np.where(skip[self._seg_lane], 0, cells_per_seg)
+            indexed = ~skip[self._seg_lane]
+        if len(seg_min) <= SCAN_MAX_SEGMENTS:
+            self._set_scan(seg_min, seg_max, indexed)
+            return
+        self._scan_box = None
+        # Each segment goes into every cell its bounding box touches (unindexed lanes' segments into none).
+        lo = np.floor(seg_min / GRID_CELL_M).astype(np.int64)
+        hi = np.floor(seg_max / GRID_CELL_M).astype(np.int64)
+        span_y = hi[:, 1] - lo[:, 1] + 1
+        cells_per_seg = (hi[:, 0] - lo[:, 0] + 1) * span_y
+        if indexed is not None:
+            cells_per_seg = np.where(indexed, cells_per_seg, 0)
         seg = np.repeat(np.arange(len(lo), dtype=np.int64), cells_per_seg)
         k = np.arange(len(seg), dtype=np.int64) - np.repeat(np.cumsum(cells_per_seg) - cells_per_seg, cells_per_seg)
         cx = lo[seg, 0] + k // span_y[seg]
@@ -389,7 +404,28 @@ class LaneGraph:
         self._cell_y: NDArrayI64 = cy[heads]
         self._cell_start: NDArrayI64 = np.append(heads, len(seg)).astype(np.int64)
 
+    def _set_scan(self, seg_min: NDArrayF64, seg_max: NDArrayF64, indexed: NDArrayBool | None) -> None:
+        """The scan index of a small map: every indexed segment's bounding box, one column per bound.
+
+        A query then compares the box with all of them at once, which for a few thousand segments costs
+        less than building grid cells and returns only the segments whose box meets the query's.
+        """
+        keep = np.arange(len(seg_min), dtype=np.int64) if indexed is None else np.flatnonzero(indexed)
+        self._scan_box = (
+            np.ascontiguousarray(seg_min[keep, 0]),
+            np.ascontiguousarray(seg_max[keep, 0]),
+            np.ascontiguousarray(seg_min[keep, 1]),
+            np.ascontiguousarray(seg_max[keep, 1]),
+            keep,
+        )
+
     def _segments_near(self, xy: NDArrayF64, radius_m: float) -> NDArrayI64:
+        """Indices of the segments whose bounding box may lie within ``radius_m`` of ``xy`` (repeats allowed)."""
+        if self._scan_box is not None:
+            x_min, x_max, y_min, y_max, segs = self._scan_box
+            x, y = float(xy[0]), float(xy[1])
+            hit = (x_min <= x + radius_m) & (x_max >= x - radius_m) & (y_min <= y + radius_m) & (y_max >= y - radius_m)
+            return segs[hit]
         lo = np.floor((xy - radius_m) / GRID_CELL_M).astype(np.int64)
         hi = np.floor((xy + radius_m) / GRID_CELL_M).astype(np.int64)
         # The occupied cells in the query box: for each column cx, the run of cells with lo_y <= cy <= hi_y.
