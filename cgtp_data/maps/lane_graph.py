@@ -314,12 +314,13 @@ class LaneGraph:
         # map, too much for Argoverse 2, where every scenario brings its own map).
         ids = self._ids_sorted
         self._index_lane_ids: NDArrayI64 = np.asarray(ids, dtype=np.int64)
+        # Set by _set_scan on small maps; None means the grid index (_set_cells) answers queries.
+        self._scan_box: tuple[NDArrayF64, NDArrayF64, NDArrayF64, NDArrayF64, NDArrayI64] | None = None
         if not ids:
             self._seg_start = np.zeros((0, 2))
             self._seg_end = np.zeros((0, 2))
             self._seg_lane = np.zeros(0, dtype=np.int64)
             self._seg_s0 = np.zeros(0)
-            self._scan_box = None
             self._set_cells(np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64))
             self._set_points(np.zeros((0, 2)), np.zeros(0, dtype=np.int64), np.zeros(0), np.zeros(0))
             return
@@ -352,7 +353,6 @@ class LaneGraph:
         if len(seg_min) <= SCAN_MAX_SEGMENTS:
             self._set_scan(seg_min, seg_max, indexed)
             return
-        self._scan_box = None
         # Each segment goes into every cell its bounding box touches (unindexed lanes' segments into none).
         lo = np.floor(seg_min / GRID_CELL_M).astype(np.int64)
         hi = np.floor(seg_max / GRID_CELL_M).astype(np.int64)
