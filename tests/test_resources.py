@@ -13,6 +13,7 @@ import pytest
 
 from cgtp_data.config import default_config_path, load_preprocess_config
 from cgtp_data.resources import data_schemas_dir, pipelines_dir
+from cgtp_data.store.schema import SCHEMA_VERSION
 from cgtp_data.store.validate import DEFAULT_SCHEMA_DIR
 from cgtp_model.config import DEFAULT_TRAIN_CONFIG
 from tests.conftest import REPO_ROOT
@@ -87,4 +88,4 @@ def test_a_built_wheel_carries_the_resources_and_runs_from_elsewhere(tmp_path: P
     assert run.returncode == 0, run.stderr
     config_path, model_name, schema_source = run.stdout.splitlines()
     assert Path(config_path).is_relative_to(site) and model_name == "cgtp"
-    assert schema_source.startswith(str(site)) and schema_source.endswith("sample_v2_argoverse.json")
+    assert schema_source.startswith(str(site)) and schema_source.endswith(f"sample_v{SCHEMA_VERSION}_argoverse.json")

@@ -1,4 +1,4 @@
-"""The shard schema, version 2: the only module that knows column names.
+"""The shard schema, version 3: the only module that knows column names.
 
 One row per sample (an ordered pair A, B). Shapes are fixed per store and recorded in
 :class:`StoreDims` (in the manifest and in every shard's Parquet metadata).
@@ -16,7 +16,14 @@ so storing both would double the largest part of a sample (about 38 KB of 40 KB 
 :func:`lane_vectors_from_goals` rebuilds ``(P, G-1, F_L)`` lane vectors from the stored goals and
 flags, losslessly; readers and the model call it. See docs/feature_store.md.
 
-Version 2 adds the hidden-intention labels of the synthetic benchmark (:data:`INTENTION_FIELDS`,
+Every fixed-shape field is one flat fixed-size list of its leaf type, row-major, with its shape in the
+field's metadata (``cgtp.shape``, a JSON list such as ``[1200, 2]``): version 3's only change from
+version 2, which nested one fixed-size list per dimension. Parquet writes and reads a flat list
+faster (one repetition level instead of up to three: a fifth to two fifths less CPU to write a row,
+benchmarks/bench_schema_layout.py); :func:`decode_batch` gives the arrays back in their shapes, and
+:func:`field_shape` reads a field's shape for other readers (DuckDB and polars see flat lists).
+
+Version 2 added the hidden-intention labels of the synthetic benchmark (:data:`INTENTION_FIELDS`,
 docs/synthetic.md), null for every other sample: ``latent_decision`` (bool, B goes),
 ``decision_probability`` (float32, P(B goes)), ``joint_mode`` (string) and ``mode_endpoint_xy``
 ((2 modes, 2 agents, 2) float32: mode 0 = B does not go, 1 = B goes; agent 0 = A in A's frame,
@@ -26,6 +33,7 @@ agent 1 = B in B's frame; metres).
 from __future__ import annotations
 
 import json
+import math
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass, fields
 from typing import Final
@@ -38,14 +46,16 @@ from cgtp_data.errors import SchemaMismatchError
 from cgtp_data.store.arrow_buffers import bool_array, leaf_array, numpy_view
 from cgtp_data.types import NDArrayBool, NDArrayF32, NDArrayF64, NDArrayI64, NDArrayU8
 
-SCHEMA_VERSION: Final = 2
+SCHEMA_VERSION: Final = 3
 """Bump on any change to columns, types or meaning; readers refuse versions they do not know."""
 
-KNOWN_SCHEMA_VERSIONS: Final = (2,)
+KNOWN_SCHEMA_VERSIONS: Final = (3,)
 
 META_SCHEMA_VERSION: Final = b"cgtp.schema_version"
 META_CONFIG_HASH: Final = b"cgtp.config_hash"
 META_DIMS: Final = b"cgtp.dims"
+META_SHAPE: Final = b"cgtp.shape"
+"""Field metadata: the per-sample shape (JSON list, outermost first) of a flat fixed-shape field."""
 
 AGENT_VECTOR_FEATURES: Final = (
     "x_start",
@@ -154,12 +164,35 @@ class StoreDims:
         return cls(**{k: v for k, v in data.items() if k in names})
 
 
-def _fixed(value_type: pa.DataType, *shape: int) -> pa.DataType:
-    """Nested fixed-size list type of the given shape (outermost first)."""
-    t = value_type
-    for n in reversed(shape):
-        t = pa.list_(t, n)
-    return t
+def _shaped(name: str, value_type: pa.DataType, shape: Sequence[int], nullable: bool = False) -> pa.Field:
+    """A fixed-shape field: one flat fixed-size list of ``prod(shape)`` values, the shape in its metadata."""
+    size = math.prod(shape)
+    return pa.field(name, pa.list_(value_type, size), nullable=nullable,
+                    metadata={META_SHAPE: json.dumps(list(shape)).encode()})
+
+
+def field_shape(f: pa.Field) -> tuple[int, ...]:
+    """Per-sample shape of a fixed-shape field, outermost first; ``()`` for a scalar field.
+
+    The shape is the field's ``cgtp.shape`` metadata (schema v3); a field without it (a nested list of
+    another table, such as a predictions file) has the sizes of its nested fixed-size lists.
+
+    Raises:
+        SchemaMismatchError: the metadata is not a list of sizes whose product is the list's size.
+    """
+    raw = (f.metadata or {}).get(META_SHAPE)
+    sizes, _ = _nested_sizes(f.type)
+    if raw is None:
+        return sizes
+    try:
+        shape = tuple(int(v) for v in json.loads(raw))
+    except (TypeError, ValueError) as exc:
+        raise SchemaMismatchError(f"field {f.name}: bad {META_SHAPE.decode()} metadata {raw!r}") from exc
+    if math.prod(shape) != math.prod(sizes) or not sizes:
+        raise SchemaMismatchError(
+            f"field {f.name}: {META_SHAPE.decode()} {list(shape)} does not fit its type {f.type}"
+        )
+    return shape
 
 
 def agent_struct_type(dims: StoreDims) -> pa.StructType:
@@ -169,24 +202,24 @@ def agent_struct_type(dims: StoreDims) -> pa.StructType:
         [
             pa.field("track_id", pa.string(), nullable=False),
             pa.field("object_type", pa.dictionary(pa.int8(), pa.string()), nullable=False),
-            pa.field("world_to_agent", _fixed(pa.float64(), 3), nullable=False),
-            pa.field("box_length_width", _fixed(pa.float32(), 2), nullable=False),
+            _shaped("world_to_agent", pa.float64(), (3,)),
+            _shaped("box_length_width", pa.float32(), (2,)),
             pa.field("box_is_default", pa.bool_(), nullable=False),
-            pa.field("history_xy", _fixed(pa.float32(), dims.t_obs, 2), nullable=False),
-            pa.field("history_valid", _fixed(pa.bool_(), dims.t_obs), nullable=False),
-            pa.field("future_xy", _fixed(pa.float32(), dims.t_fut, 2), nullable=False),
-            pa.field("future_valid", _fixed(pa.bool_(), dims.t_fut), nullable=False),
-            pa.field("velocity_xy", _fixed(pa.float32(), 2), nullable=False),
-            pa.field("agent_vectors", _fixed(pa.float32(), o1, tv, F_A), nullable=False),
-            pa.field("agent_vectors_valid", _fixed(pa.bool_(), o1, tv), nullable=False),
-            pa.field("agent_track_ids", _fixed(pa.string(), o1), nullable=False),
-            pa.field("lane_valid", _fixed(pa.bool_(), dims.num_lanes), nullable=False),
-            pa.field("goal_xy", _fixed(pa.float32(), k, 2), nullable=False),
-            pa.field("goal_valid", _fixed(pa.bool_(), k), nullable=False),
-            pa.field("goal_lane_segment_id", _fixed(pa.int64(), k), nullable=False),
-            pa.field("goal_lane_flags", _fixed(pa.uint8(), k), nullable=False),
+            _shaped("history_xy", pa.float32(), (dims.t_obs, 2)),
+            _shaped("history_valid", pa.bool_(), (dims.t_obs,)),
+            _shaped("future_xy", pa.float32(), (dims.t_fut, 2)),
+            _shaped("future_valid", pa.bool_(), (dims.t_fut,)),
+            _shaped("velocity_xy", pa.float32(), (2,)),
+            _shaped("agent_vectors", pa.float32(), (o1, tv, F_A)),
+            _shaped("agent_vectors_valid", pa.bool_(), (o1, tv)),
+            _shaped("agent_track_ids", pa.string(), (o1,)),
+            _shaped("lane_valid", pa.bool_(), (dims.num_lanes,)),
+            _shaped("goal_xy", pa.float32(), (k, 2)),
+            _shaped("goal_valid", pa.bool_(), (k,)),
+            _shaped("goal_lane_segment_id", pa.int64(), (k,)),
+            _shaped("goal_lane_flags", pa.uint8(), (k,)),
             pa.field("goal_target_index", pa.int32(), nullable=False),
-            pa.field("goal_target_offset", _fixed(pa.float32(), 2), nullable=False),
+            _shaped("goal_target_offset", pa.float32(), (2,)),
             pa.field("lane_fallback", pa.bool_(), nullable=False),
         ]
     )
@@ -214,7 +247,7 @@ def sample_schema(dims: StoreDims, config_hash: str = "") -> pa.Schema:
             pa.field("latent_decision", pa.bool_(), nullable=True),
             pa.field("decision_probability", pa.float32(), nullable=True),
             pa.field("joint_mode", pa.string(), nullable=True),
-            pa.field("mode_endpoint_xy", _fixed(pa.float32(), NUM_JOINT_MODES, 2, 2), nullable=True),
+            _shaped("mode_endpoint_xy", pa.float32(), (NUM_JOINT_MODES, 2, 2), nullable=True),
             pa.field("agent_a", agent, nullable=False),
             pa.field("agent_b", agent, nullable=False),
         ]
@@ -231,9 +264,15 @@ def sample_schema(dims: StoreDims, config_hash: str = "") -> pa.Schema:
 def schema_to_json(schema: pa.Schema) -> dict[str, object]:
     """A stable, human-readable description of a schema (the ``data_schemas/`` snapshot)."""
 
+    def field_doc(f: pa.Field) -> dict[str, object]:
+        doc: dict[str, object] = {"name": f.name, "type": describe(f.type), "nullable": f.nullable}
+        if f.metadata and META_SHAPE in f.metadata:
+            doc["shape"] = list(field_shape(f))
+        return doc
+
     def describe(t: pa.DataType) -> object:
         if pa.types.is_struct(t):
-            return {"struct": [{"name": f.name, "type": describe(f.type), "nullable": f.nullable} for f in t]}
+            return {"struct": [field_doc(f) for f in t]}
         if pa.types.is_fixed_size_list(t):
             return {"fixed_size_list": describe(t.value_type), "size": t.list_size}
         if pa.types.is_dictionary(t):
@@ -242,7 +281,7 @@ def schema_to_json(schema: pa.Schema) -> dict[str, object]:
 
     return {
         "schema_version": SCHEMA_VERSION,
-        "fields": [{"name": f.name, "type": describe(f.type), "nullable": f.nullable} for f in schema],
+        "fields": [field_doc(f) for f in schema],
     }
 
 
@@ -336,8 +375,8 @@ class Sample:
     mode_endpoint_xy: NDArrayF32 | None = None
 
 
-def _fixed_shape(arrow_type: pa.DataType) -> tuple[tuple[int, ...], pa.DataType]:
-    """(shape, leaf type) of a nested fixed-size list type, outermost dimension first."""
+def _nested_sizes(arrow_type: pa.DataType) -> tuple[tuple[int, ...], pa.DataType]:
+    """(sizes, leaf type) of a (nested) fixed-size list type, outermost first; ``((), t)`` for a scalar type."""
     shape = []
     leaf = arrow_type
     while pa.types.is_fixed_size_list(leaf):
@@ -346,21 +385,22 @@ def _fixed_shape(arrow_type: pa.DataType) -> tuple[tuple[int, ...], pa.DataType]
     return tuple(shape), leaf
 
 
-def _fixed_array(values: np.ndarray, arrow_type: pa.DataType, n: int, valid: np.ndarray | None = None) -> pa.Array:
-    """Wrap stacked numpy values (n, *shape) into nested FixedSizeList arrays of ``arrow_type``.
+def _fixed_array(values: np.ndarray, f: pa.Field, n: int, valid: np.ndarray | None = None) -> pa.Array:
+    """Wrap stacked numpy values (n, *shape) into the fixed-size list array of field ``f``.
 
     ``valid`` (n,) bool marks null rows (their values are ignored). Built from buffers
     (:mod:`cgtp_data.store.arrow_buffers`), never through ``pa.array``.
 
     Raises:
-        SchemaMismatchError: ``values`` is not of shape (n, *shape of arrow_type).
+        SchemaMismatchError: ``values`` is not of shape (n, *field_shape(f)).
     """
-    shape, leaf = _fixed_shape(arrow_type)
+    shape = field_shape(f)
+    sizes, leaf = _nested_sizes(f.type)
     if values.shape != (n, *shape):
-        raise SchemaMismatchError(f"array of shape {values.shape} where {(n, *shape)} was expected ({arrow_type})")
+        raise SchemaMismatchError(f"array of shape {values.shape} where {(n, *shape)} was expected ({f.type})")
     flat = leaf_array(values, leaf)
-    for depth, size in enumerate(reversed(shape)):
-        outer = depth == len(shape) - 1
+    for depth, size in enumerate(reversed(sizes)):
+        outer = depth == len(sizes) - 1
         mask = None if (valid is None or not outer) else bool_array(~np.asarray(valid, dtype=bool))
         flat = pa.FixedSizeListArray.from_arrays(flat, size, mask=mask)
     return flat
@@ -397,7 +437,7 @@ def _agent_struct_array(agents: Sequence[AgentFeatures], struct_type: pa.StructT
             except ValueError as exc:
                 raise SchemaMismatchError(f"field {name}: values of different shapes: {exc}") from exc
             try:
-                children.append(_fixed_array(stacked, f.type, n))
+                children.append(_fixed_array(stacked, f, n))
             except SchemaMismatchError as exc:
                 raise SchemaMismatchError(f"field {name}: {exc}") from exc
         else:
@@ -437,13 +477,13 @@ def samples_to_record_batch(samples: Sequence[Sample], schema: pa.Schema) -> pa.
             columns.append(_agent_struct_array([getattr(s, f.name) for s in samples], f.type))
         elif pa.types.is_fixed_size_list(f.type):  # nullable fixed-shape label (mode_endpoint_xy)
             values = [getattr(s, f.name) for s in samples]
-            shape, _ = _fixed_shape(f.type)
+            shape = field_shape(f)
             valid = np.fromiter((v is not None for v in values), dtype=bool, count=n)
             try:
                 stacked = np.stack([np.zeros(shape) if v is None else np.asarray(v) for v in values]) if n else (
                     np.zeros((0, *shape))
                 )
-                columns.append(_fixed_array(stacked, f.type, n, None if valid.all() else valid))
+                columns.append(_fixed_array(stacked, f, n, None if valid.all() else valid))
             except (ValueError, SchemaMismatchError) as exc:
                 raise SchemaMismatchError(f"field {f.name}: values do not fit {f.type}: {exc}") from exc
         else:
@@ -451,16 +491,16 @@ def samples_to_record_batch(samples: Sequence[Sample], schema: pa.Schema) -> pa.
     return pa.RecordBatch.from_arrays(columns, schema=schema)
 
 
-def _column_numpy(arr: pa.Array) -> np.ndarray:
-    """Nested fixed-size list column to a numpy array (n, *shape); scalars to (n,)."""
+def _column_numpy(arr: pa.Array, f: pa.Field) -> np.ndarray:
+    """The column ``arr`` of field ``f`` to a numpy array (n, *field_shape(f)); scalars to (n,)."""
     if isinstance(arr, pa.ChunkedArray):
         arr = arr.combine_chunks()
     if arr.null_count and pa.types.is_fixed_size_list(arr.type):  # a null label: NaN of its shape
         arr = pc.fill_null(arr, _nan_like(arr.type))
-    inner, _ = _fixed_shape(arr.type)
-    shape = [len(arr), *inner]
+    sizes, _ = _nested_sizes(arr.type)
+    shape = [len(arr), *field_shape(f)]
     flat = arr
-    for _ in inner:
+    for _ in sizes:
         flat = flat.flatten()
     if pa.types.is_dictionary(flat.type):
         flat = flat.cast(flat.type.value_type)
@@ -469,9 +509,9 @@ def _column_numpy(arr: pa.Array) -> np.ndarray:
 
 
 def _nan_like(t: pa.DataType) -> pa.Scalar:
-    """A NaN-filled value of the nested fixed-size float list type ``t``."""
-    shape, _ = _fixed_shape(t)
-    return pa.scalar(np.full(shape, np.nan).tolist(), type=t)
+    """A NaN-filled value of the (nested) fixed-size float list type ``t``."""
+    sizes, _ = _nested_sizes(t)
+    return pa.scalar(np.full(sizes, np.nan).tolist(), type=t)
 
 
 def decode_agent_column(column: pa.Array) -> dict[str, np.ndarray]:
@@ -480,7 +520,7 @@ def decode_agent_column(column: pa.Array) -> dict[str, np.ndarray]:
         column = column.combine_chunks()
     out: dict[str, np.ndarray] = {}
     for i, f in enumerate(column.type):
-        out[f.name] = _column_numpy(column.field(i))
+        out[f.name] = _column_numpy(column.field(i), f)
     return out
 
 
@@ -493,7 +533,7 @@ def decode_batch(batch: pa.RecordBatch | pa.Table) -> dict[str, np.ndarray]:
             for key, value in decode_agent_column(col).items():
                 out[f"{name}.{key}"] = value
         else:
-            out[name] = _column_numpy(col)
+            out[name] = _column_numpy(col, batch.schema.field(name))
     return out
 
 

@@ -37,7 +37,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from cgtp_data.errors import CgtpError
+from cgtp_data.errors import CgtpError, SchemaMismatchError
 from cgtp_data.resources import data_schemas_dir
 from cgtp_data.store.errors_table import ERROR_SCHEMA
 from cgtp_data.store.fs import TMP_SUFFIX, StoreRoot, open_root
@@ -53,6 +53,7 @@ from cgtp_data.store.schema import (
     StoreDims,
     check_schema_version,
     decode_batch,
+    field_shape,
     sample_schema,
     schema_to_json,
 )
@@ -131,9 +132,9 @@ class ValidationReport:
 
 # --------------------------------------------------------------------------- schema snapshot
 def _strip_sizes(desc: Any) -> Any:
-    """A ``schema_to_json`` description with fixed-list sizes removed (they are the store's dims)."""
+    """A ``schema_to_json`` description with fixed-list sizes and shapes removed (they are the store's dims)."""
     if isinstance(desc, dict):
-        return {k: _strip_sizes(v) for k, v in desc.items() if k != "size"}
+        return {k: _strip_sizes(v) for k, v in desc.items() if k not in ("size", "shape")}
     if isinstance(desc, list):
         return [_strip_sizes(v) for v in desc]
     return desc
@@ -225,25 +226,30 @@ def _field_differences(actual: list[Any], expected: list[Any], prefix: str = "")
 
 
 def _size_differences(actual: pa.Schema, expected: pa.Schema) -> list[str]:
-    """Fixed-size list sizes that differ between two schemas with the same fields."""
+    """Fixed shapes (``field_shape``: the ``cgtp.shape`` metadata and list sizes) that differ between
+    two schemas with the same fields."""
     out: list[str] = []
 
-    def walk(name: str, a: pa.DataType, e: pa.DataType) -> None:
-        if pa.types.is_struct(a) and pa.types.is_struct(e):
-            e_by = {f.name: f for f in e}
-            for f in a:
+    def walk(name: str, a: pa.Field, e: pa.Field) -> None:
+        if pa.types.is_struct(a.type) and pa.types.is_struct(e.type):
+            e_by = {f.name: f for f in e.type}
+            for f in a.type:
                 if f.name in e_by:
-                    walk(f"{name}.{f.name}", f.type, e_by[f.name].type)
-        elif pa.types.is_fixed_size_list(a) and pa.types.is_fixed_size_list(e):
-            if a.list_size != e.list_size:
-                out.append(f"{name}: size {a.list_size}, dims say {e.list_size}")
-            else:
-                walk(name, a.value_type, e.value_type)
+                    walk(f"{name}.{f.name}", f, e_by[f.name])
+        elif pa.types.is_fixed_size_list(a.type) and pa.types.is_fixed_size_list(e.type):
+            try:
+                a_shape = field_shape(a)
+            except SchemaMismatchError as exc:
+                out.append(f"{name}: {exc}")
+                return
+            e_shape = field_shape(e)
+            if a_shape != e_shape:
+                out.append(f"{name}: shape {list(a_shape)}, dims say {list(e_shape)}")
 
     e_top = {f.name: f for f in expected}
     for f in actual:
         if f.name in e_top:
-            walk(f.name, f.type, e_top[f.name].type)
+            walk(f.name, f, e_top[f.name])
     return out
 
 

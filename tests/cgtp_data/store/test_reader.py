@@ -6,13 +6,14 @@ import json
 from pathlib import Path
 
 import numpy as np
+import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 
 from cgtp_data.errors import SchemaMismatchError, StoreError
 from cgtp_data.pipeline import PreprocessRequest, run_preprocess
 from cgtp_data.store.reader import FeatureStore
-from cgtp_data.store.schema import SCHEMA_VERSION
+from cgtp_data.store.schema import F_A, SCHEMA_VERSION, field_shape
 from tests.cgtp_data.store.fakes import FakeAdapter, small_config, write_sources
 
 N = 40  # 1 error -> 39 samples in shards of 16 rows, row groups of 8
@@ -113,8 +114,11 @@ def test_plain_pyarrow_duckdb_polars_read_the_store(store_dir: Path) -> None:
     k = d.num_goals
     table = ds.dataset(store_dir / "shards", format="parquet").to_table()
     assert table.num_rows == N - 1
-    goal_type = table.schema.field("agent_a").type.field("goal_xy").type
-    assert goal_type.list_size == k and goal_type.value_type.list_size == 2
+    goal_field = table.schema.field("agent_a").type.field("goal_xy")
+    # Schema v3: one flat row-major list per field, the shape in the field's metadata.
+    assert goal_field.type.list_size == 2 * k and not pa.types.is_list(goal_field.type.value_type)
+    assert field_shape(goal_field) == (k, 2)
+    assert json.loads(goal_field.metadata[b"cgtp.shape"]) == [k, 2]
     assert pq.ParquetFile(next((store_dir / "shards").glob("*.parquet"))).schema_arrow.metadata[
         b"cgtp.schema_version"] == str(SCHEMA_VERSION).encode()
 
@@ -122,11 +126,13 @@ def test_plain_pyarrow_duckdb_polars_read_the_store(store_dir: Path) -> None:
     con = duckdb.connect()
     n, goals, hist, vec = con.execute(
         f"SELECT count(*), min(len(agent_a.goal_xy)), min(len(agent_b.history_xy)),"
-        f" min(len(agent_a.agent_vectors[1])) FROM read_parquet('{glob}')"
+        f" min(len(agent_a.agent_vectors)) FROM read_parquet('{glob}')"
     ).fetchone()
-    assert (n, goals, hist, vec) == (N - 1, k, d.t_obs, d.t_obs - 1)
-    x = con.execute(f"SELECT agent_a.history_xy[{d.t_obs}][1] FROM read_parquet('{glob}') LIMIT 1").fetchone()
-    assert x == (0.0,)  # the agent's last observed point is its frame's origin
+    assert (n, goals, hist, vec) == (N - 1, 2 * k, 2 * d.t_obs, d.num_agents * (d.t_obs - 1) * F_A)
+    # Row-major: the last observed point (1-based list indices 2 t_obs - 1, 2 t_obs) is the frame's origin.
+    xy = con.execute(f"SELECT agent_a.history_xy[{2 * d.t_obs - 1}], agent_a.history_xy[{2 * d.t_obs}]"
+                     f" FROM read_parquet('{glob}') LIMIT 1").fetchone()
+    assert xy == (0.0, 0.0)
     cities = con.execute(f"SELECT DISTINCT city FROM read_parquet('{glob}')").fetchall()
     assert cities == [("TOY",)]
 
@@ -134,6 +140,8 @@ def test_plain_pyarrow_duckdb_polars_read_the_store(store_dir: Path) -> None:
     assert frame.height == N - 1
     goals_col = frame["agent_a"].struct.field("goal_xy")
     first = goals_col.to_list()[0]
-    assert len(first) == k and len(first[0]) == 2
+    assert len(first) == 2 * k
+    decoded = FeatureStore(store_dir).read_id(frame["sample_id"][0])["agent_a.goal_xy"][0]
+    np.testing.assert_array_equal(np.asarray(first, dtype=np.float32).reshape(k, 2), decoded)
     lazy = pl.scan_parquet(glob).select(pl.col("sample_id")).collect()
     assert lazy.height == N - 1

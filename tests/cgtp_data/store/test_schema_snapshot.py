@@ -38,5 +38,7 @@ def test_snapshot_records_version_and_argoverse_shapes() -> None:
     doc = json.loads((SNAPSHOTS / f"sample_v{SCHEMA_VERSION}_argoverse.json").read_text())
     assert doc["schema_version"] == SCHEMA_VERSION and doc["dims"]["t_obs"] == 20
     agent = next(f for f in doc["fields"] if f["name"] == "agent_a")["type"]["struct"]
-    goal = next(f for f in agent if f["name"] == "goal_xy")["type"]
-    assert goal["size"] == 1200 and goal["fixed_size_list"]["size"] == 2
+    goal = next(f for f in agent if f["name"] == "goal_xy")
+    assert goal["shape"] == [1200, 2] and goal["type"] == {"fixed_size_list": "float", "size": 2400}
+    vectors = next(f for f in agent if f["name"] == "agent_vectors")
+    assert vectors["shape"] == [15, 19, 7] and vectors["type"]["size"] == 15 * 19 * 7

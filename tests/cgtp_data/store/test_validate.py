@@ -214,7 +214,7 @@ def test_shard_of_other_dims_is_a_shape_problem(store: Path) -> None:
     report = validate_store(store)
     shape = [p for p in report.problems if p.check == "shape"]
     assert shape and all(p.shard == rel for p in shape)
-    assert any("goal_xy: size 1000, dims say 1200" in p.message for p in shape)
+    assert any("goal_xy: shape [1000, 2], dims say [1200, 2]" in p.message for p in shape)
 
 
 @pytest.mark.unit
