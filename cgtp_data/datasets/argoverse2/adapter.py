@@ -169,18 +169,21 @@ class Argoverse2Adapter(DatasetAdapter):
 
         # A track's type is the one of its first row; tracks without rows in the grid are dropped.
         present, first_row = np.unique(track_codes, return_index=True)
+        # Per-track values as Python lists and row views made in one C pass each (a few hundred tracks).
+        dataset_types = [type_names[c] for c in type_codes[first_row].tolist()]
+        xy_rows, valid_rows, heading_rows, velocity_rows = list(xy), list(valid), list(heading_rad), list(velocity)
         tracks = tuple(
             Track(
                 track_id=track_names[k],
-                object_type=OBJECT_TYPES.get(type_names[type_codes[r]], ObjectType.OTHER),
-                xy=xy[k],
-                valid=valid[k],
-                heading_rad=heading_rad[k],
-                velocity_xy=velocity[k],
+                object_type=OBJECT_TYPES.get(dataset_type, ObjectType.OTHER),
+                xy=xy_rows[k],
+                valid=valid_rows[k],
+                heading_rad=heading_rows[k],
+                velocity_xy=velocity_rows[k],
                 box_length_width_m=None,
-                dataset_type=type_names[type_codes[r]],
+                dataset_type=dataset_type,
             )
-            for k, r in zip(present.tolist(), first_row.tolist(), strict=True)
+            for k, dataset_type in zip(present.tolist(), dataset_types, strict=True)
         )
         index = {track.track_id: i for i, track in enumerate(tracks)}
         agent_a = _pair_index(index, focal_id, "focal", name)
@@ -247,26 +250,30 @@ def _read_columns(handle: pa.NativeFile, name: str) -> pa.Table:
             parquet = pq.ParquetFile(handle, pre_buffer=False)
     except (OSError, pa.ArrowException) as exc:
         raise RawDataError(f"{name}: not a readable Parquet file: {exc}") from exc
-    names = set(parquet.schema_arrow.names)
-    missing = [c for c in COLUMNS if c not in names]
-    if missing:
-        raise RawDataError(
-            f"{name}: missing column(s) {missing}; an Argoverse 2 scenario parquet needs {list(COLUMNS)}"
-        )
     try:
+        # Columns absent from the file are left out of the table (checked below, from the table's own
+        # schema: the file's Arrow schema costs a tenth of the read to build).
         table = parquet.read(columns=list(COLUMNS), use_threads=False, use_pandas_metadata=False)
     except (OSError, pa.ArrowException) as exc:
         raise RawDataError(f"{name}: cannot read the Parquet data: {exc}") from exc
+    if table.column_names != list(COLUMNS):
+        missing = [c for c in COLUMNS if c not in set(table.column_names)]
+        raise RawDataError(
+            f"{name}: missing column(s) {missing}; an Argoverse 2 scenario parquet needs {list(COLUMNS)}"
+            if missing else f"{name}: columns {table.column_names} where {list(COLUMNS)} were asked for"
+            " (a column name repeated in the file?)"
+        )
     if table.num_rows == 0:
         raise RawDataError(f"{name}: no rows")
+    schema = table.schema
     for col in ("timestep",):
-        if not pa.types.is_integer(table.schema.field(col).type):
-            raise RawDataError(f"{name}: column {col!r} must be integers, got {table.schema.field(col).type}")
+        if not pa.types.is_integer(schema.field(col).type):
+            raise RawDataError(f"{name}: column {col!r} must be integers, got {schema.field(col).type}")
     for col in ("position_x", "position_y", "heading", "velocity_x", "velocity_y", "start_timestamp"):
-        if not pa.types.is_floating(table.schema.field(col).type):
-            raise RawDataError(f"{name}: column {col!r} must be floating point, got {table.schema.field(col).type}")
-    for col in COLUMNS:
-        if table.column(col).null_count:
+        if not pa.types.is_floating(schema.field(col).type):
+            raise RawDataError(f"{name}: column {col!r} must be floating point, got {schema.field(col).type}")
+    for col, column in zip(COLUMNS, table.columns, strict=True):  # read in COLUMNS order
+        if column.null_count:
             raise RawDataError(f"{name}: column {col!r} has null values")
     return table
 
