@@ -44,6 +44,12 @@ _OBJECT_TYPES: Final = {
     4: ObjectType.OTHER,
 }
 
+_TRACK_TYPES: Final = {
+    code: (_OBJECT_TYPES.get(code, ObjectType.OTHER), name) for code, name in proto.TRACK_TYPE_NAMES.items()
+}
+"""``Track.object_type`` code -> (object type, dataset type name) for the codes the proto declares (others:
+:func:`_other_track_type`)."""
+
 # Columns of the state array (cgtp_data.datasets.waymo.states.STATE_COLUMNS).
 _X, _Y, _HEADING, _VX, _VY, _LENGTH, _WIDTH, _VALID = range(len(STATE_COLUMNS))
 
@@ -162,10 +168,13 @@ def scenario_to_scene(
     tracks_pb = scenario.tracks
     if len(tracks_pb) == 0:
         raise SceneError(f"{where}: the scenario has no tracks")
-    bad = [i for i, tr in enumerate(tracks_pb) if len(tr.states) != num_proto_steps]
+    # Each track's states container once: the length check, the state decoder and the search bound share them
+    # (every access to ``track.states`` builds a new container).
+    per_track = [track.states for track in tracks_pb]
+    bad = [i for i, states in enumerate(per_track) if len(states) != num_proto_steps]
     if bad:
         raise RawDataError(
-            f"{where}: track {bad[0]} has {len(tracks_pb[bad[0]].states)} states but the scenario has"
+            f"{where}: track {bad[0]} has {len(per_track[bad[0]])} states but the scenario has"
             f" {num_proto_steps} timestamps ({len(bad)} tracks disagree)"
         )
     current = int(scenario.current_time_index)
@@ -190,8 +199,8 @@ def scenario_to_scene(
     if take_times < num_steps:
         timestamps[take_times:] = timestamps[take_times - 1] + STEP_S * np.arange(1, num_steps - take_times + 1)
 
-    states_end = _end_of_states(scenario, data)
-    states = _states(scenario, data, num_proto_steps, states_end)  # (N, S, 8)
+    states_end = _end_of_states(scenario, data, per_track)
+    states = _states(scenario, data, num_proto_steps, states_end, per_track)  # (N, S, 8)
     tracks = _make_tracks(tracks_pb, states[:, first : first + take], num_steps, t_obs)
     order_by_future = has_future and (options.split == "train" or options.relation_oracle)
     agent_a, agent_b, relation, pair_extra = choose_pair(
@@ -230,8 +239,10 @@ def scenario_to_scene(
     )
 
 
-def _end_of_states(scenario: Any, data: bytes | None) -> int | None:
+def _end_of_states(scenario: Any, data: bytes | None, per_track: Sequence[Sequence[Any]] | None = None) -> int | None:
     """Byte offset in ``data`` just past the last track's last state of a ``ScenarioLite`` (None if unknown).
+
+    ``per_track``: each track's ``states`` container, if the caller has them already.
 
     The state decoder's search bound, and a hint for the lane points: writers serialize a ``Scenario``'s
     fields in field-number order, so the map (field 8) follows the tracks (field 2), and the search for the
@@ -240,20 +251,30 @@ def _end_of_states(scenario: Any, data: bytes | None) -> int | None:
     """
     if data is None or not isinstance(scenario, proto.ScenarioLite) or not len(scenario.tracks):
         return None
-    states = scenario.tracks[-1].states
+    states = scenario.tracks[-1].states if per_track is None else per_track[-1]
     return wire.end_of_last(data, states[-1]) if len(states) else None
 
 
-def _states(scenario: Any, data: bytes | None, num_steps: int, end: int | None = None) -> NDArrayF64:
+def _states(
+    scenario: Any,
+    data: bytes | None,
+    num_steps: int,
+    end: int | None = None,
+    per_track: Sequence[Sequence[Any]] | None = None,
+) -> NDArrayF64:
     """(N, S, 8) states of every track: from the record bytes when possible, else through protobuf.
 
-    ``end``: :func:`_end_of_states` of ``scenario`` (None: unknown).
+    ``end``: :func:`_end_of_states` of ``scenario`` (None: unknown). ``per_track``: each track's ``states``
+    container of a ``ScenarioLite`` ``scenario``, if the caller has them already.
     """
     if data is not None:
-        lite = scenario if isinstance(scenario, proto.ScenarioLite) else proto.ScenarioLite.FromString(data)
-        states = state_array_lite(data, lite.tracks, num_steps, end)
+        if isinstance(scenario, proto.ScenarioLite):
+            lite_tracks = scenario.tracks
+        else:
+            lite_tracks, per_track = proto.ScenarioLite.FromString(data).tracks, None
+        states = state_array_lite(data, lite_tracks, num_steps, end, per_track)
         if states is None:
-            states = state_array(data, len(lite.tracks), num_steps)
+            states = state_array(data, len(lite_tracks), num_steps)
         if states is not None:
             return states
     full = scenario if isinstance(scenario, proto.Scenario) else proto.Scenario.FromString(data)
@@ -285,25 +306,24 @@ def _make_tracks(tracks_pb: Sequence[Any], window: NDArrayF64, num_steps: int, t
     ):
         np.copyto(out, window[:, :, column], where=observed)
     boxes = _boxes(window[:, :, _LENGTH], window[:, :, _WIDTH], observed, t_obs - 1)
-    tracks = []
+    ids, types = [], []
+    for track_pb in tracks_pb:
+        ids.append(str(track_pb.id))  # int32 field: already a Python int
+        code = track_pb.object_type
+        types.append(_TRACK_TYPES.get(code) or _other_track_type(code))
+    # Positional, in Track's field order (keywords cost a quarter more for the hundreds of tracks of a scene).
     # Iterating the arrays yields the same per-track views as indexing them, without an index per track.
-    for track_pb, xy_k, valid_k, heading_k, velocity_k, box in zip(
-        tracks_pb, xy, valid, heading, velocity, boxes, strict=True
-    ):
-        type_code = int(track_pb.object_type)
-        tracks.append(
-            Track(
-                track_id=str(int(track_pb.id)),
-                object_type=_OBJECT_TYPES.get(type_code, ObjectType.OTHER),
-                xy=xy_k,
-                valid=valid_k,
-                heading_rad=heading_k,
-                velocity_xy=velocity_k,
-                box_length_width_m=box,
-                dataset_type=proto.TRACK_TYPE_NAMES.get(type_code, f"TYPE_{type_code}"),
-            )
+    return tuple(
+        Track(track_id, object_type, xy_k, valid_k, heading_k, velocity_k, box, dataset_type)
+        for track_id, (object_type, dataset_type), xy_k, valid_k, heading_k, velocity_k, box in zip(
+            ids, types, xy, valid, heading, velocity, boxes, strict=True
         )
-    return tuple(tracks)
+    )
+
+
+def _other_track_type(type_code: int) -> tuple[ObjectType, str]:
+    """``(OTHER, "TYPE_<code>")``: a ``Track.object_type`` code that :data:`_TRACK_TYPES` does not know."""
+    return ObjectType.OTHER, f"TYPE_{type_code}"
 
 
 def _boxes(
@@ -469,7 +489,7 @@ def build_lane_graph(
     for step in scenario.dynamic_map_states[: current + 1]:
         controlled.update([s.lane for s in step.lane_states])
 
-    polylines = [lane.polyline for lane in lanes_pb]  # each container once (every access builds one)
+    polylines, links = _lane_fields(lanes_pb)
     counts = np.fromiter(map(len, polylines), dtype=np.int64, count=len(polylines))
     points = _lane_points(scenario, polylines, counts, data, points_from)
     keep = counts >= 2
@@ -479,10 +499,9 @@ def build_lane_graph(
         points, counts = points[point_keep], counts[keep]
         kept = keep.tolist()
         lane_ids = [i for i, k in zip(lane_ids, kept, strict=True) if k]
-        lanes_pb = [lane for lane, k in zip(lanes_pb, kept, strict=True) if k]
+        links = [row for row, k in zip(links, kept, strict=True) if k]
+    successors, predecessors, left_neighbor, right_neighbor, lane_types = list(zip(*links, strict=True)) or [()] * 5
     index_of = {lane_id: k for k, lane_id in enumerate(lane_ids)}
-    successors = [tuple(lane.exit_lanes) for lane in lanes_pb]  # repeated int64: Python ints already
-    predecessors = [tuple(lane.entry_lanes) for lane in lanes_pb]
     junction, turns, _ = lane_flags(
         points,
         counts,
@@ -495,8 +514,8 @@ def build_lane_graph(
         num_points=counts,
         successors=successors,
         predecessors=predecessors,
-        left_neighbor=[_first_neighbor(ln.left_neighbors) for ln in lanes_pb],
-        right_neighbor=[_first_neighbor(ln.right_neighbors) for ln in lanes_pb],
+        left_neighbor=left_neighbor,
+        right_neighbor=right_neighbor,
         is_intersection=junction.tolist(),
         has_traffic_control=[lane_id in controlled for lane_id in lane_ids],
         turn_direction=turns,
@@ -504,7 +523,7 @@ def build_lane_graph(
     bike = (
         ()
         if index_bike_lanes
-        else [i for i, lane in zip(lane_ids, lanes_pb, strict=True) if int(lane.type) == proto.LANE_TYPE_BIKE]
+        else [i for i, lane_type in zip(lane_ids, lane_types, strict=True) if lane_type == proto.LANE_TYPE_BIKE]
     )
     try:
         return LaneGraph.from_columns(lanes, map_id=map_id, unindexed_lane_ids=bike)
@@ -512,9 +531,30 @@ def build_lane_graph(
         raise MapFormatError(f"scenario {map_id}: {exc}") from exc
 
 
-def _first_neighbor(neighbors: Sequence[Any]) -> int | None:
-    """The id of the first of a lane's left (or right) neighbours, or None."""
-    return int(neighbors[0].feature_id) if len(neighbors) else None
+_LaneLinks = tuple[tuple[int, ...], tuple[int, ...], int | None, int | None, int]
+"""A lane's (successors, predecessors, left neighbour or None, right neighbour or None, lane type code)."""
+
+
+def _lane_fields(lanes_pb: Sequence[Any]) -> tuple[list[Any], list[_LaneLinks]]:
+    """Each lane's polyline container and its :data:`_LaneLinks`, in one pass over the lanes.
+
+    Each field is read once (every access builds a new container); the first left / right neighbour is kept.
+    """
+    polylines: list[Any] = []
+    links: list[_LaneLinks] = []
+    for lane in lanes_pb:
+        polylines.append(lane.polyline)
+        left, right = lane.left_neighbors, lane.right_neighbors
+        links.append(
+            (
+                tuple(lane.exit_lanes),  # repeated int64: Python ints already
+                tuple(lane.entry_lanes),
+                left[0].feature_id if len(left) else None,
+                right[0].feature_id if len(right) else None,
+                lane.type,
+            )
+        )
+    return polylines, links
 
 
 def _lane_points(

@@ -119,7 +119,11 @@ def state_array(data: bytes, num_tracks: int, num_steps: int) -> NDArrayF64 | No
 
 
 def state_array_lite(
-    data: bytes, tracks_lite: Sequence[Any], num_steps: int, end: int | None = None
+    data: bytes,
+    tracks_lite: Sequence[Any],
+    num_steps: int,
+    end: int | None = None,
+    per_track: Sequence[Sequence[bytes]] | None = None,
 ) -> NDArrayF64 | None:
     """(N, S, 8) float64 states read straight from the record bytes, or None (then use :func:`state_array`).
 
@@ -129,8 +133,10 @@ def state_array_lite(
     count of states per track and each track's first state, which :func:`wire.read_repeated` checks the
     entries it finds against. The layouts are sampled from every track's first and last state and all of
     the first track's. ``end``: ``wire.end_of_last(data, last state)``, if the caller has it already.
+    ``per_track``: ``[track.states for track in tracks_lite]``, if the caller has it already.
     """
-    per_track = [track.states for track in tracks_lite]  # each container once (every access builds one)
+    if per_track is None:
+        per_track = [track.states for track in tracks_lite]  # each container once (every access builds one)
     if any(len(states) != num_steps for states in per_track):
         return None
     if not per_track or num_steps == 0:

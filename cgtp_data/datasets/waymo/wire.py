@@ -146,8 +146,10 @@ def read_repeated(
         tag_at = [offset + 2 for offset, _, _ in layout.fields.values()]
         tags = np.asarray([tag for _, tag, _ in layout.fields.values()], dtype=np.uint8)
         match = (entries.view(np.uint8).reshape(-1, size)[:, tag_at] == tags).all(axis=1)
-        found_pos.append(at[match] + 2)
-        found_records.append(entries[match].view(_entry_dtype(layout)))
+        if not match.all():  # (usually every candidate matches: no second copy of the entries then)
+            at, entries = at[match], entries[match]
+        found_pos.append(at + 2)
+        found_records.append(entries.view(_entry_dtype(layout)))
     pos = np.concatenate(found_pos)
     if len(pos) != total:
         return None
