@@ -557,6 +557,28 @@ def _lane_fields(lanes_pb: Sequence[Any]) -> tuple[list[Any], list[_LaneLinks]]:
     return polylines, links
 
 
+def _read_polylines(
+    data: bytes,
+    layouts: Sequence[wire.Layout],
+    counts: Sequence[int],
+    firsts: Sequence[bytes],
+    lasts: Sequence[bytes],
+    search_from: int,
+) -> NDArrayF64 | None:
+    """(2, P) float64 x, y of every lane point read from the record bytes, searched from ``search_from``, or None.
+
+    One layout (the usual case: every point has x, y and z): one search per lane (:func:`wire.read_fixed_runs`);
+    otherwise, or if that declines, the scan of :func:`wire.read_repeated`.
+    """
+    if len(layouts) == 1:
+        xy = wire.read_fixed_runs(data, _POLYLINE_TAG, layouts[0], counts, firsts, lasts, ("x", "y"), search_from)
+        if xy is not None:
+            return xy
+    return wire.read_repeated(
+        data, _POLYLINE_TAG, layouts, counts, firsts, lasts[-1], ("x", "y"), search_from=search_from
+    )
+
+
 def _lane_points(
     scenario: Any, polylines: Sequence[Any], counts: NDArrayI64, data: bytes | None, points_from: int = 0
 ) -> NDArrayF64:
@@ -575,9 +597,7 @@ def _lane_points(
         if layouts and all({"x", "y"} <= set(layout.fields) for layout in layouts):
             point_counts = counts.tolist()
             for search_from in dict.fromkeys((points_from, 0)):  # the hint, then byte 0 (once if the same)
-                xy = wire.read_repeated(
-                    data, _POLYLINE_TAG, layouts, point_counts, firsts, lasts[-1], ("x", "y"), search_from=search_from
-                )
+                xy = _read_polylines(data, layouts, point_counts, firsts, lasts, search_from)
                 if xy is not None:
                     return np.ascontiguousarray(xy.T)
     if lite:

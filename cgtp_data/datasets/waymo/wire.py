@@ -188,6 +188,69 @@ def read_repeated(
     return out
 
 
+def read_fixed_runs(
+    data: bytes,
+    entry_tag: int,
+    layout: Layout,
+    counts: Sequence[int],
+    firsts: Sequence[bytes],
+    lasts: Sequence[bytes],
+    columns: Sequence[str],
+    search_from: int = 0,
+) -> NDArrayF64 | None:
+    """The fields ``columns`` of every entry of a repeated field whose entries all have one ``layout``, or None.
+
+    With one layout every entry is ``layout.length + 2`` bytes, so a parent's entries, back to back, sit at a fixed
+    stride from its first one: only that first entry is searched for (one ``data.find`` per parent, from the end of
+    the previous parent's entries), instead of :func:`read_repeated`'s scan of every byte for candidates (about
+    half the time on the lane points of a real map). The entries are exactly the repeated field when every one
+    carries the layout's entry tag, length byte and field tags and each parent's last entry is byte-identical to
+    the lite parse's last element (its first one is, by the search); otherwise None.
+
+    Args:
+        data, entry_tag, counts, columns, search_from: as :func:`read_repeated`.
+        layout: the one layout of every entry.
+        firsts, lasts: each parent's first and last entry (payload bytes), for the parents with a non-zero count.
+
+    Returns:
+        (len(columns), M) float64 as :func:`read_repeated`, or None (then use :func:`read_repeated`).
+    """
+    size = layout.length + 2
+    nonzero = [count for count in counts if count]
+    if len(nonzero) != len(firsts) or len(lasts) != len(firsts) or len(data) < size:
+        return None
+    head = bytes((entry_tag, layout.length))
+    starts: list[int] = []
+    end = search_from
+    for first, count in zip(firsts, nonzero, strict=True):
+        at = data.find(head + first, end)
+        if at < 0:
+            return None
+        starts.append(at)
+        end = at + size * count
+    if end > len(data):
+        return None
+    per_parent = np.asarray(nonzero, dtype=np.int64)
+    last_of_parent = np.cumsum(per_parent) - 1
+    rank = np.arange(int(per_parent.sum()), dtype=np.int64)
+    rank -= np.repeat(last_of_parent + 1 - per_parent, per_parent)  # index of each entry within its parent
+    at_all = np.repeat(np.asarray(starts, dtype=np.int64), per_parent) + size * rank
+    entries = np.ndarray((len(data) - size + 1,), dtype=f"V{size}", buffer=data, strides=(1,))[at_all]
+    rows = entries.view(np.uint8).reshape(-1, size)
+    tag_at = [0, 1, *(offset + 2 for offset, _, _ in layout.fields.values())]
+    tags = np.asarray([entry_tag, layout.length, *(tag for _, tag, _ in layout.fields.values())], dtype=np.uint8)
+    if not (rows[:, tag_at] == tags).all():
+        return None
+    expected_lasts = np.frombuffer(b"".join(lasts), dtype=np.uint8)
+    if len(expected_lasts) != len(lasts) * layout.length or not np.array_equal(
+        rows[last_of_parent, 2:].reshape(-1), expected_lasts
+    ):
+        return None
+    out = np.zeros((len(columns), len(at_all)), dtype=np.float64)
+    _fill(out, entries.view(_entry_dtype(layout)), columns, slice(None))
+    return out
+
+
 def end_of_last(data: bytes, last: bytes) -> int:
     """Byte offset just past the last occurrence of ``last`` in ``data`` (``len(last) - 1`` if none)."""
     return data.rfind(last) + len(last)

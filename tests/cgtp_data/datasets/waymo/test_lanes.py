@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 import pytest
@@ -161,18 +162,27 @@ def test_lane_points_found_when_the_map_precedes_the_tracks(monkeypatch: pytest.
     rest.ClearField("map_features")
     data = bytes(map_first.SerializeToString()) + bytes(rest.SerializeToString())  # merges into one Scenario
     assert proto.Scenario.FromString(data) == scenario
-    searches: list[int] = []
-    read_repeated = wire.read_repeated
+    searches: list[tuple[str, int, bool]] = []  # (reader, search_from, found)
+    read_repeated, read_fixed_runs = wire.read_repeated, wire.read_fixed_runs
 
-    def spy(*args, search_from: int = 0, **kwargs):  # type: ignore[no-untyped-def]
+    def spy_repeated(*args, search_from: int = 0, **kwargs):  # type: ignore[no-untyped-def]
+        found = read_repeated(*args, search_from=search_from, **kwargs)
         if args[1] == 0x42:  # the polyline tag
-            searches.append(search_from)
-        return read_repeated(*args, search_from=search_from, **kwargs)
+            searches.append(("repeated", search_from, found is not None))
+        return found
 
-    monkeypatch.setattr(wire, "read_repeated", spy)
+    def spy_fixed(*args: Any) -> Any:
+        found = read_fixed_runs(*args)
+        searches.append(("fixed", args[-1], found is not None))
+        return found
+
+    monkeypatch.setattr(wire, "read_repeated", spy_repeated)
+    monkeypatch.setattr(wire, "read_fixed_runs", spy_fixed)
     fast = load(data).lane_graph
     slow = build_lane_graph(proto.Scenario.FromString(data), 10, "m")
     assert fast is not None and fast.lane_ids == slow.lane_ids
     for lane_id in fast.lane_ids:
         np.testing.assert_array_equal(fast.lane(lane_id).centerline, slow.lane(lane_id).centerline)
-    assert len(searches) == 2 and searches[0] > 0 and searches[1] == 0
+    # From the hint both readers decline (the lanes lie before it); from byte 0 the one-layout reader finds them.
+    hint = searches[0][1]
+    assert hint > 0 and searches == [("fixed", hint, False), ("repeated", hint, False), ("fixed", 0, True)]
