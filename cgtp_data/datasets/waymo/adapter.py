@@ -336,13 +336,15 @@ def _boxes(
         length, width: (N, S) box sizes of the first S grid steps. valid: (N, S) bool.
         current: grid index of the current step.
     """
+    num_steps = length.shape[1]
     good = valid & (length > 0) & (width > 0)
-    distance = np.where(good, np.abs(np.arange(length.shape[1]) - current)[None, :], length.shape[1] + 1)
-    pick = np.argmin(distance, axis=1)
+    # Steps from the current one where the size is good, past every step (num_steps + 1) where it is not.
+    distance = np.where(good, np.abs(np.arange(num_steps, dtype=np.int32) - current), num_steps + 1)
+    pick = np.argmin(distance, axis=1)  # the first minimum: the earlier step on a tie
     rows = np.arange(length.shape[0])
-    has_box: NDArrayBool = np.asarray(good.any(axis=1), dtype=bool)
-    chosen_l, chosen_w = length[rows, pick].tolist(), width[rows, pick].tolist()
-    return [(chosen_l[k], chosen_w[k]) if has_box[k] else None for k in range(length.shape[0])]
+    has_box = (distance[rows, pick] <= num_steps).tolist()  # some step is good
+    chosen = zip(length[rows, pick].tolist(), width[rows, pick].tolist(), has_box, strict=True)
+    return [(box_length, box_width) if has else None for box_length, box_width, has in chosen]
 
 
 def _track_id_at(tracks: Sequence[Track], index: int) -> str:

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from cgtp_data.datasets.base import AdapterOptions, SceneSource, adapter_class
-from cgtp_data.datasets.waymo.adapter import WaymoAdapter
+from cgtp_data.datasets.waymo.adapter import WaymoAdapter, _boxes
 from cgtp_data.datasets.waymo.tfrecord import FOOTER_BYTES, HEADER_BYTES, write_record
 from cgtp_data.errors import CgtpError, RawDataError, SceneError
 from cgtp_data.scene import DatasetName, ObjectType, Scene
@@ -359,3 +359,15 @@ def test_relation_oracle_is_off_in_every_shipped_config() -> None:
 
     for name in ("waymo", "argoverse", "argoverse2", "synthetic"):
         assert load_preprocess_config(default_config_path(name)).pairs.relation_oracle is False
+
+
+@pytest.mark.unit
+def test_box_is_the_current_steps_else_the_nearest_good_one_earlier_on_a_tie() -> None:
+    # Current step 2 of 5. Track 0: good there. Track 1: not valid there; steps 1 and 3 both one away (the earlier
+    # wins). Track 2: step 0 not valid, steps 1-3 of zero width: only step 4 is good. Track 3: no positive length.
+    length = np.array([[1.0, 2.0, 3.0, 4.0, 5.0], [1.0, 2.0, 3.0, 4.0, 5.0], [1.0, 2.0, 3.0, 4.0, 5.0], [0.0] * 5])
+    width = np.array([[0.5] * 5, [0.5, 0.6, 0.7, 0.8, 0.9], [0.5, 0.0, 0.0, 0.0, 0.9], [0.5] * 5])
+    valid = np.array(
+        [[True] * 5, [True, True, False, True, True], [False, True, True, True, True], [True] * 5], dtype=bool
+    )
+    assert _boxes(length, width, valid, 2) == [(3.0, 0.5), (2.0, 0.6), (5.0, 0.9), None]
