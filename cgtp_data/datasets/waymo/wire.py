@@ -132,31 +132,31 @@ def read_repeated(
         return None
     cand = np.flatnonzero(buf[lo : hi - 1] == entry_tag) + lo
     length = buf[cand + 1]
-    found_pos: list[NDArrayI64] = []
-    found_records: list[np.ndarray] = []
+    # Which candidates are entries (of some layout) and, per layout, the indices of its entries among them. The
+    # layouts have distinct lengths, so a candidate is an entry of at most one; the entries in record order are
+    # then the marked candidates in order (no sort), and an entry's rank among them is its output row.
+    is_entry = np.zeros(len(cand), dtype=bool)
+    found: list[tuple[NDArrayI64, np.ndarray]] = []  # (indices into cand, records) per layout
     for layout in layouts:
         # Whole entries ([entry tag][length][payload]) gathered in one fancy index per layout; an entry is one
         # of this layout when its length byte and every field tag match.
         size = layout.length + 2
         if len(buf) < size:
             return None
-        at = cand[(length == layout.length) & (cand <= len(buf) - size)]
+        which = np.flatnonzero((length == layout.length) & (cand <= len(buf) - size))
         # (A void dtype gathers by memcpy; a 2-D uint8 view or the structured dtype itself are several times slower.)
-        entries = np.ndarray((len(buf) - size + 1,), dtype=f"V{size}", buffer=data, strides=(1,))[at]
+        entries = np.ndarray((len(buf) - size + 1,), dtype=f"V{size}", buffer=data, strides=(1,))[cand[which]]
         tag_at = [offset + 2 for offset, _, _ in layout.fields.values()]
         tags = np.asarray([tag for _, tag, _ in layout.fields.values()], dtype=np.uint8)
         match = (entries.view(np.uint8).reshape(-1, size)[:, tag_at] == tags).all(axis=1)
         if not match.all():  # (usually every candidate matches: no second copy of the entries then)
-            at, entries = at[match], entries[match]
-        found_pos.append(at + 2)
-        found_records.append(entries.view(_entry_dtype(layout)))
-    pos = np.concatenate(found_pos)
-    if len(pos) != total:
+            which, entries = which[match], entries[match]
+        is_entry[which] = True
+        found.append((which, entries.view(_entry_dtype(layout))))
+    if sum(len(which) for which, _ in found) != total:
         return None
-    order = np.argsort(pos, kind="stable")
-    pos = pos[order]
-    per_layout = [len(p) for p in found_pos]
-    lengths = np.repeat(np.asarray([layout.length for layout in layouts], dtype=np.int64), per_layout)[order]
+    pos = cand[is_entry] + 2  # payload offsets, in record order
+    lengths = length[is_entry].astype(np.int64)  # payload lengths (each entry's length byte is its layout's)
     # Back to back within each parent: the next entry starts right after this one's payload.
     ends = np.cumsum(np.asarray(counts, dtype=np.int64))
     last_of_parent = np.zeros(total, dtype=bool)
@@ -176,15 +176,11 @@ def read_repeated(
         return None
     out = np.zeros((len(columns), total), dtype=np.float64)  # one contiguous row per column
     if len(layouts) == 1:
-        _fill(out, found_records[0], columns, slice(None))
+        _fill(out, found[0][1], columns, slice(None))
         return out
-    # Row of each layout's entries in record order (each layout's entries are already in that order).
-    row_of = np.empty(total, dtype=np.int64)
-    row_of[order] = np.arange(total, dtype=np.int64)
-    first = 0
-    for records, count in zip(found_records, per_layout, strict=True):
-        _fill(out, records, columns, row_of[first : first + count])
-        first += count
+    row = np.cumsum(is_entry) - 1  # at each entry's candidate: its rank among the entries
+    for which, records in found:
+        _fill(out, records, columns, row[which])
     return out
 
 
