@@ -306,19 +306,18 @@ def _make_tracks(tracks_pb: Sequence[Any], window: NDArrayF64, num_steps: int, t
     ):
         np.copyto(out, window[:, :, column], where=observed)
     boxes = _boxes(window[:, :, _LENGTH], window[:, :, _WIDTH], observed, t_obs - 1)
-    ids, types = [], []
+    ids, object_types, type_names = [], [], []
     for track_pb in tracks_pb:
         ids.append(str(track_pb.id))  # int32 field: already a Python int
         code = track_pb.object_type
-        types.append(_TRACK_TYPES.get(code) or _other_track_type(code))
+        object_type, type_name = _TRACK_TYPES.get(code) or _other_track_type(code)
+        object_types.append(object_type)
+        type_names.append(type_name)
+    if len(ids) != n:
+        raise ValueError(f"{len(ids)} proto tracks but states of {n}")
     # Positional, in Track's field order (keywords cost a quarter more for the hundreds of tracks of a scene).
     # Iterating the arrays yields the same per-track views as indexing them, without an index per track.
-    return tuple(
-        Track(track_id, object_type, xy_k, valid_k, heading_k, velocity_k, box, dataset_type)
-        for track_id, (object_type, dataset_type), xy_k, valid_k, heading_k, velocity_k, box in zip(
-            ids, types, xy, valid, heading, velocity, boxes, strict=True
-        )
-    )
+    return tuple(map(Track, ids, object_types, xy, valid, heading, velocity, boxes, type_names))
 
 
 def _other_track_type(type_code: int) -> tuple[ObjectType, str]:
