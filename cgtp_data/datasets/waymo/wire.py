@@ -72,15 +72,17 @@ def sample_layouts(samples: Sequence[bytes], spec: FieldSpec, max_layouts: int =
     """The layouts of some sampled messages, one per distinct length (the first sample of each length), or
     None if one is not a fixed layout or there are more than ``max_layouts``. Another message of a sampled
     length but another layout is caught by :func:`read_repeated` (it does not match, so the count is off)."""
-    by_length: dict[int, Layout] = {}
-    for payload in samples:
-        if len(payload) in by_length:
-            continue
-        layout = layout_of(payload, spec)
-        if layout is None or len(by_length) == max_layouts:
+    lengths = list(map(len, samples))
+    distinct = list(dict.fromkeys(lengths))  # in order of first appearance (no Python loop over the samples)
+    if len(distinct) > max_layouts:
+        return None
+    layouts: list[Layout] = []
+    for length in distinct:
+        layout = layout_of(samples[lengths.index(length)], spec)  # the first sample of that length
+        if layout is None:
             return None
-        by_length[len(payload)] = layout
-    return list(by_length.values())
+        layouts.append(layout)
+    return layouts
 
 
 def read_repeated(

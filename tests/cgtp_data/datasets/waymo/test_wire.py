@@ -79,3 +79,17 @@ def test_declines_what_is_not_exactly_the_repeated_field(case: str) -> None:
     else:
         firsts = [firsts[0], _point(70.0, 80.0)]
     assert wire.read_fixed_runs(data, _TAG, _layout(), counts, firsts, lasts, ("x", "y")) is None
+
+
+@pytest.mark.unit
+def test_sample_layouts_one_per_length_from_its_first_sample_in_order() -> None:
+    full = _point(1.0, 2.0)  # x, y, z: 27 bytes
+    flat = bytes(proto.MapPoint(x=1.0, y=2.0).SerializeToString())  # x, y: 18 bytes
+    reordered = _other_order(1.0, 2.0)  # 27 bytes, y first: a layout not sampled (its length already is)
+    layouts = wire.sample_layouts([full, reordered, flat, full, flat], _SPEC)
+    assert layouts is not None
+    assert [(layout.length, list(layout.fields)) for layout in layouts] == [(27, ["x", "y", "z"]), (18, ["x", "y"])]
+    first_reordered = wire.sample_layouts([reordered, full], _SPEC)
+    assert first_reordered is not None and first_reordered[0].fields["y"][0] == 0  # y's tag first
+    assert wire.sample_layouts([full, flat], _SPEC, max_layouts=1) is None  # more lengths than allowed
+    assert wire.sample_layouts([full, b"\x08\x01"], _SPEC) is None  # field 1 as a varint: not a fixed layout
