@@ -72,15 +72,17 @@ def sample_layouts(samples: Sequence[bytes], spec: FieldSpec, max_layouts: int =
     """The layouts of some sampled messages, one per distinct length (the first sample of each length), or
     None if one is not a fixed layout or there are more than ``max_layouts``. Another message of a sampled
     length but another layout is caught by :func:`read_repeated` (it does not match, so the count is off)."""
-    by_length: dict[int, Layout] = {}
-    for payload in samples:
-        if len(payload) in by_length:
-            continue
-        layout = layout_of(payload, spec)
-        if layout is None or len(by_length) == max_layouts:
+    lengths = list(map(len, samples))
+    distinct = list(dict.fromkeys(lengths))  # in order of first appearance (no Python loop over the samples)
+    if len(distinct) > max_layouts:
+        return None
+    layouts: list[Layout] = []
+    for length in distinct:
+        layout = layout_of(samples[lengths.index(length)], spec)  # the first sample of that length
+        if layout is None:
             return None
-        by_length[len(payload)] = layout
-    return list(by_length.values())
+        layouts.append(layout)
+    return layouts
 
 
 def read_repeated(
@@ -132,29 +134,31 @@ def read_repeated(
         return None
     cand = np.flatnonzero(buf[lo : hi - 1] == entry_tag) + lo
     length = buf[cand + 1]
-    found_pos: list[NDArrayI64] = []
-    found_records: list[np.ndarray] = []
+    # Which candidates are entries (of some layout) and, per layout, the indices of its entries among them. The
+    # layouts have distinct lengths, so a candidate is an entry of at most one; the entries in record order are
+    # then the marked candidates in order (no sort), and an entry's rank among them is its output row.
+    is_entry = np.zeros(len(cand), dtype=bool)
+    found: list[tuple[NDArrayI64, np.ndarray]] = []  # (indices into cand, records) per layout
     for layout in layouts:
         # Whole entries ([entry tag][length][payload]) gathered in one fancy index per layout; an entry is one
         # of this layout when its length byte and every field tag match.
         size = layout.length + 2
         if len(buf) < size:
             return None
-        at = cand[(length == layout.length) & (cand <= len(buf) - size)]
+        which = np.flatnonzero((length == layout.length) & (cand <= len(buf) - size))
         # (A void dtype gathers by memcpy; a 2-D uint8 view or the structured dtype itself are several times slower.)
-        entries = np.ndarray((len(buf) - size + 1,), dtype=f"V{size}", buffer=data, strides=(1,))[at]
+        entries = np.ndarray((len(buf) - size + 1,), dtype=f"V{size}", buffer=data, strides=(1,))[cand[which]]
         tag_at = [offset + 2 for offset, _, _ in layout.fields.values()]
         tags = np.asarray([tag for _, tag, _ in layout.fields.values()], dtype=np.uint8)
         match = (entries.view(np.uint8).reshape(-1, size)[:, tag_at] == tags).all(axis=1)
-        found_pos.append(at[match] + 2)
-        found_records.append(entries[match].view(_entry_dtype(layout)))
-    pos = np.concatenate(found_pos)
-    if len(pos) != total:
+        if not match.all():  # (usually every candidate matches: no second copy of the entries then)
+            which, entries = which[match], entries[match]
+        is_entry[which] = True
+        found.append((which, entries.view(_entry_dtype(layout))))
+    if sum(len(which) for which, _ in found) != total:
         return None
-    order = np.argsort(pos, kind="stable")
-    pos = pos[order]
-    per_layout = [len(p) for p in found_pos]
-    lengths = np.repeat(np.asarray([layout.length for layout in layouts], dtype=np.int64), per_layout)[order]
+    pos = cand[is_entry] + 2  # payload offsets, in record order
+    lengths = length[is_entry].astype(np.int64)  # payload lengths (each entry's length byte is its layout's)
     # Back to back within each parent: the next entry starts right after this one's payload.
     ends = np.cumsum(np.asarray(counts, dtype=np.int64))
     last_of_parent = np.zeros(total, dtype=bool)
@@ -174,15 +178,74 @@ def read_repeated(
         return None
     out = np.zeros((len(columns), total), dtype=np.float64)  # one contiguous row per column
     if len(layouts) == 1:
-        _fill(out, found_records[0], columns, slice(None))
+        _fill(out, found[0][1], columns, slice(None))
         return out
-    # Row of each layout's entries in record order (each layout's entries are already in that order).
-    row_of = np.empty(total, dtype=np.int64)
-    row_of[order] = np.arange(total, dtype=np.int64)
-    first = 0
-    for records, count in zip(found_records, per_layout, strict=True):
-        _fill(out, records, columns, row_of[first : first + count])
-        first += count
+    row = np.cumsum(is_entry) - 1  # at each entry's candidate: its rank among the entries
+    for which, records in found:
+        _fill(out, records, columns, row[which])
+    return out
+
+
+def read_fixed_runs(
+    data: bytes,
+    entry_tag: int,
+    layout: Layout,
+    counts: Sequence[int],
+    firsts: Sequence[bytes],
+    lasts: Sequence[bytes],
+    columns: Sequence[str],
+    search_from: int = 0,
+) -> NDArrayF64 | None:
+    """The fields ``columns`` of every entry of a repeated field whose entries all have one ``layout``, or None.
+
+    With one layout every entry is ``layout.length + 2`` bytes, so a parent's entries, back to back, sit at a fixed
+    stride from its first one: only that first entry is searched for (one ``data.find`` per parent, from the end of
+    the previous parent's entries), instead of :func:`read_repeated`'s scan of every byte for candidates (about
+    half the time on the lane points of a real map). The entries are exactly the repeated field when every one
+    carries the layout's entry tag, length byte and field tags and each parent's last entry is byte-identical to
+    the lite parse's last element (its first one is, by the search); otherwise None.
+
+    Args:
+        data, entry_tag, counts, columns, search_from: as :func:`read_repeated`.
+        layout: the one layout of every entry.
+        firsts, lasts: each parent's first and last entry (payload bytes), for the parents with a non-zero count.
+
+    Returns:
+        (len(columns), M) float64 as :func:`read_repeated`, or None (then use :func:`read_repeated`).
+    """
+    size = layout.length + 2
+    nonzero = [count for count in counts if count]
+    if len(nonzero) != len(firsts) or len(lasts) != len(firsts) or len(data) < size:
+        return None
+    head = bytes((entry_tag, layout.length))
+    starts: list[int] = []
+    end = search_from
+    for first, count in zip(firsts, nonzero, strict=True):
+        at = data.find(head + first, end)
+        if at < 0:
+            return None
+        starts.append(at)
+        end = at + size * count
+    if end > len(data):
+        return None
+    per_parent = np.asarray(nonzero, dtype=np.int64)
+    last_of_parent = np.cumsum(per_parent) - 1
+    rank = np.arange(int(per_parent.sum()), dtype=np.int64)
+    rank -= np.repeat(last_of_parent + 1 - per_parent, per_parent)  # index of each entry within its parent
+    at_all = np.repeat(np.asarray(starts, dtype=np.int64), per_parent) + size * rank
+    entries = np.ndarray((len(data) - size + 1,), dtype=f"V{size}", buffer=data, strides=(1,))[at_all]
+    rows = entries.view(np.uint8).reshape(-1, size)
+    tag_at = [0, 1, *(offset + 2 for offset, _, _ in layout.fields.values())]
+    tags = np.asarray([entry_tag, layout.length, *(tag for _, tag, _ in layout.fields.values())], dtype=np.uint8)
+    if not (rows[:, tag_at] == tags).all():
+        return None
+    expected_lasts = np.frombuffer(b"".join(lasts), dtype=np.uint8)
+    if len(expected_lasts) != len(lasts) * layout.length or not np.array_equal(
+        rows[last_of_parent, 2:].reshape(-1), expected_lasts
+    ):
+        return None
+    out = np.zeros((len(columns), len(at_all)), dtype=np.float64)
+    _fill(out, entries.view(_entry_dtype(layout)), columns, slice(None))
     return out
 
 
