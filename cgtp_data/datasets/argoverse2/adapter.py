@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import logging
 import os
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Final
 
@@ -68,6 +69,8 @@ COLUMNS: Final = (
 """Columns read; both public layouts (16 columns, and 18 with ``map_id`` and ``slice_id``) have them."""
 
 _STRING_COLUMNS: Final = ["track_id", "object_type", "scenario_id", "focal_track_id", "city"]
+_SCENARIO_STRING_COLUMNS: Final = ("scenario_id", "focal_track_id", "city")
+"""One value per scenario: taken from the Parquet statistics when they show it (``_read_columns``)."""
 
 
 class Argoverse2Adapter(DatasetAdapter):
@@ -113,11 +116,12 @@ class Argoverse2Adapter(DatasetAdapter):
         t_obs, t_fut = self.options.t_obs, self.options.t_fut
         num_steps = t_obs + t_fut
         name = source.relative
-        table = _read_table(source.path, name)
+        table, constants = _read_table(source.path, name)
 
-        scenario_id = _constant_string(table, "scenario_id", name)
-        focal_id = _constant_string(table, "focal_track_id", name)
-        city = _constant_string(table, "city", name)
+        scenario_id, focal_id, city = (
+            constants[c] if c in constants else _constant_string(table, c, name)
+            for c in ("scenario_id", "focal_track_id", "city")
+        )
         start_ns = table.column("start_timestamp")[0].as_py()
 
         timestep = numpy_view(table.column("timestep"))
@@ -229,8 +233,10 @@ class Argoverse2Adapter(DatasetAdapter):
         return read_map_json(path)
 
 
-def _read_table(path: Path, name: str) -> pa.Table:
-    """The needed columns of one scenario parquet (string columns dictionary-encoded)."""
+def _read_table(path: Path, name: str) -> tuple[pa.Table, dict[str, str]]:
+    """The needed columns of one scenario parquet (string columns dictionary-encoded), and the per-scenario
+    string columns that the file's statistics show to be constant (those are not read; see
+    :func:`_constant_strings_from_statistics`)."""
     # An open arrow file: ParquetFile then skips resolving a filesystem from the path (a third of its cost).
     try:
         handle = pa.OSFile(str(path))
@@ -242,7 +248,35 @@ def _read_table(path: Path, name: str) -> pa.Table:
         return _read_columns(handle, name)
 
 
-def _read_columns(handle: pa.NativeFile, name: str) -> pa.Table:
+def _constant_strings_from_statistics(parquet: pq.ParquetFile, columns: Sequence[str]) -> dict[str, str]:
+    """``{column: value}`` for each of ``columns`` whose every row group's statistics say one string, no nulls.
+
+    Exactly the value a full read would find in every row, at the cost of the footer already read. A
+    column without usable statistics (absent, truncated to unequal bounds, bytes, nulls) is left out,
+    so the caller reads and checks it as any other.
+    """
+    meta = parquet.metadata
+    position = {n: i for i, n in enumerate(meta.schema.names)}
+    groups = [meta.row_group(g) for g in range(meta.num_row_groups)]
+    out: dict[str, str] = {}
+    for column in columns:
+        k = position.get(column)
+        if k is None or not groups:
+            continue
+        values = set()
+        for group in groups:
+            stats = group.column(k).statistics
+            if (stats is None or not stats.has_min_max or not stats.has_null_count or stats.null_count
+                    or not isinstance(stats.min, str) or stats.min != stats.max):
+                break
+            values.add(stats.min)
+        else:
+            if len(values) == 1:
+                out[column] = values.pop()
+    return out
+
+
+def _read_columns(handle: pa.NativeFile, name: str) -> tuple[pa.Table, dict[str, str]]:
     try:
         try:
             parquet = pq.ParquetFile(handle, pre_buffer=False, read_dictionary=_STRING_COLUMNS)
@@ -251,16 +285,21 @@ def _read_columns(handle: pa.NativeFile, name: str) -> pa.Table:
     except (OSError, pa.ArrowException) as exc:
         raise RawDataError(f"{name}: not a readable Parquet file: {exc}") from exc
     try:
+        constants = _constant_strings_from_statistics(parquet, _SCENARIO_STRING_COLUMNS)
+    except (OSError, pa.ArrowException) as exc:
+        raise RawDataError(f"{name}: unreadable Parquet metadata: {exc}") from exc
+    wanted = [c for c in COLUMNS if c not in constants]
+    try:
         # Columns absent from the file are left out of the table (checked below, from the table's own
         # schema: the file's Arrow schema costs a tenth of the read to build).
-        table = parquet.read(columns=list(COLUMNS), use_threads=False, use_pandas_metadata=False)
+        table = parquet.read(columns=wanted, use_threads=False, use_pandas_metadata=False)
     except (OSError, pa.ArrowException) as exc:
         raise RawDataError(f"{name}: cannot read the Parquet data: {exc}") from exc
-    if table.column_names != list(COLUMNS):
-        missing = [c for c in COLUMNS if c not in set(table.column_names)]
+    if table.column_names != wanted:
+        missing = [c for c in wanted if c not in set(table.column_names)]
         raise RawDataError(
             f"{name}: missing column(s) {missing}; an Argoverse 2 scenario parquet needs {list(COLUMNS)}"
-            if missing else f"{name}: columns {table.column_names} where {list(COLUMNS)} were asked for"
+            if missing else f"{name}: columns {table.column_names} where {wanted} were asked for"
             " (a column name repeated in the file?)"
         )
     if table.num_rows == 0:
@@ -272,10 +311,10 @@ def _read_columns(handle: pa.NativeFile, name: str) -> pa.Table:
     for col in ("position_x", "position_y", "heading", "velocity_x", "velocity_y", "start_timestamp"):
         if not pa.types.is_floating(schema.field(col).type):
             raise RawDataError(f"{name}: column {col!r} must be floating point, got {schema.field(col).type}")
-    for col, column in zip(COLUMNS, table.columns, strict=True):  # read in COLUMNS order
+    for col, column in zip(wanted, table.columns, strict=True):  # read in the order asked for
         if column.null_count:
             raise RawDataError(f"{name}: column {col!r} has null values")
-    return table
+    return table, constants
 
 
 def _dictionary(column: pa.ChunkedArray) -> tuple[np.ndarray, list[str]]:
