@@ -35,6 +35,10 @@ run map_cache_j1_j2  python benchmarks/bench_preprocess.py --sizes 3000 --rounds
 run slow_readers     python benchmarks/bench_real_preprocess.py --dataset argoverse2 --dataset waymo --repeat 10 --copies 250
 run loader_persist   python benchmarks/bench_loader.py --samples 2000 --epochs 4 --persistent
 run loader_fresh     python benchmarks/bench_loader.py --samples 2000 --epochs 3
+run schema_layout    python benchmarks/bench_schema_layout.py --rounds 7
+if [ -n "${AB_BASE:-}" ]; then  # a git revision to pair the two slow readers against, e.g. AB_BASE=57d2e1f
+  run ab_readers     python benchmarks/ab_readers.py --base "$AB_BASE" --dataset argoverse2 --dataset waymo --rounds 3
+fi
 if [ -n "${QCNET_SRC:-}" ] && [ -n "${QCNET_PYTHON:-}" ]; then
   run qcnet_peer     python benchmarks/bench_qcnet_peer.py --qcnet-src "$QCNET_SRC" --qcnet-python "$QCNET_PYTHON" \
                        --copies 250 --rounds 2
