@@ -151,7 +151,7 @@ def _decode_msgspec(raw: bytes, source: str) -> _LaneColumns:
     except mod.ERRORS as exc:
         raise MapFormatError(f"{source}: not a valid Argoverse 2 map archive: {exc}") from exc
     cols = _LaneColumns()
-    flat = cols.xy_flat
+    runs: list[Any] = []  # per lane: its list of decoded points, or its (N, 2) centerline rebuilt from boundaries
     for lane in lanes:
         cols.ids.append(lane.id)
         cols.is_intersection.append(lane.is_intersection)
@@ -160,9 +160,7 @@ def _decode_msgspec(raw: bytes, source: str) -> _LaneColumns:
         cols.left.append(lane.left_neighbor_id)
         cols.right.append(lane.right_neighbor_id)
         if lane.centerline is not None:
-            # One C-level pass over the points (a Python loop here was a tenth of an AV2 scene).
-            flat.extend(itertools.chain.from_iterable(map(_XY_ATTRS, lane.centerline)))
-            cols.num_points.append(len(lane.centerline))
+            runs.append(lane.centerline)
         else:
             bounds = (lane.left_lane_boundary, lane.right_lane_boundary)
             if bounds[0] is None or bounds[1] is None:
@@ -170,7 +168,22 @@ def _decode_msgspec(raw: bytes, source: str) -> _LaneColumns:
                     f"{source}: lane segment {lane.id} has neither a centerline nor both lane boundaries"
                 )
             left, right = ([(p.x, p.y) for p in b] for b in bounds)
-            _append_centerline(cols, _centerline_from_boundaries(left, right, source, lane.id))
+            runs.append(_centerline_from_boundaries(left, right, source, lane.id))
+    cols.num_points = list(map(len, runs))
+    if any(isinstance(run, np.ndarray) for run in runs):
+        for run in runs:
+            if isinstance(run, np.ndarray):
+                cols.xy_flat.extend(run.ravel().tolist())
+            else:
+                cols.xy_flat.extend(itertools.chain.from_iterable(map(_XY_ATTRS, run)))
+    else:
+        # x0, y0, x1, y1, ...: two attribute passes and two slice assignments, a third of the cost of
+        # one (x, y) tuple per point (a Python loop here was a tenth of an AV2 scene).
+        points = list(itertools.chain.from_iterable(runs))
+        flat = [0.0] * (2 * len(points))
+        flat[0::2] = [p.x for p in points]
+        flat[1::2] = [p.y for p in points]
+        cols.xy_flat = flat
     return cols
 
 
@@ -241,11 +254,6 @@ def _as_int(value: Any) -> int:
     if isinstance(value, bool) or not isinstance(value, int):
         raise TypeError(f"lane id must be an integer, got {value!r}")
     return value
-
-
-def _append_centerline(cols: _LaneColumns, xy: NDArrayF64) -> None:
-    cols.xy_flat.extend(xy.ravel().tolist())
-    cols.num_points.append(len(xy))
 
 
 # ------------------------------------------------------------------------------------ geometry

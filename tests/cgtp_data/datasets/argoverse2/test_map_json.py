@@ -226,3 +226,29 @@ def test_missing_archive_is_a_missing_map_error(tmp_path: Path) -> None:
 def test_unknown_backend_is_rejected() -> None:
     with pytest.raises(ValueError, match="unknown JSON backend"):
         parse_map_json(_archive(_GOOD), "x.json", "simdjson")
+
+
+@pytest.mark.unit
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_lanes_with_and_without_centerlines_keep_their_own_points(backend: str) -> None:
+    """A centerline lane, a boundary-only lane, then a centerline lane: each gets its own points, in place."""
+
+    def lane(lane_id: int, **geometry: object) -> dict[str, object]:
+        return {"id": lane_id, "is_intersection": False, "successors": [], "predecessors": [],
+                "left_neighbor_id": None, "right_neighbor_id": None, **geometry}
+
+    def pts(*xy: tuple[float, float]) -> list[dict[str, float]]:
+        return [{"x": x, "y": y, "z": 7.0} for x, y in xy]
+
+    raw = _archive(
+        lane(30, centerline=pts((0.0, 1.0), (2.0, 3.0), (4.0, 5.5))),
+        lane(10, left_lane_boundary=pts((0.0, 10.0), (9.0, 10.0)), right_lane_boundary=pts((0.0, 14.0), (9.0, 14.0))),
+        lane(20, centerline=pts((-1.0, -2.0), (-3.0, -4.5))),
+    )
+    graph = parse_map_json(raw, "mixed", backend)
+    np.testing.assert_array_equal(graph.lane(30).centerline, [[0.0, 1.0], [2.0, 3.0], [4.0, 5.5]])
+    np.testing.assert_array_equal(graph.lane(20).centerline, [[-1.0, -2.0], [-3.0, -4.5]])
+    rebuilt = graph.lane(10).centerline
+    assert rebuilt.shape == (CENTERLINE_FALLBACK_POINTS, 2)
+    np.testing.assert_allclose(rebuilt[:, 1], 12.0)
+    np.testing.assert_allclose(rebuilt[[0, -1], 0], [0.0, 9.0])
