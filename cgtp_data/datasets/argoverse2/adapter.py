@@ -221,16 +221,18 @@ class Argoverse2Adapter(DatasetAdapter):
         """The scenario's own map archive, next to its parquet."""
         folder = source.path.parent
         path = folder / f"{MAP_PREFIX}{scenario_id}.json"
-        if not path.is_file():
-            candidates = sorted(folder.glob(f"{MAP_PREFIX}*.json"))
-            if len(candidates) != 1:
-                found = ", ".join(p.name for p in candidates) or "none"
-                raise MissingMapError(
-                    f"{source.relative}: map archive {path.name} not found next to the scenario"
-                    f" (log_map_archive_*.json found: {found}); pass --no-map to run without maps"
-                )
-            path = candidates[0]
-        return read_map_json(path)
+        try:
+            return read_map_json(path)  # no existence check first: one system call less per scene
+        except MissingMapError:
+            pass
+        candidates = sorted(folder.glob(f"{MAP_PREFIX}*.json"))
+        if len(candidates) != 1:
+            found = ", ".join(p.name for p in candidates) or "none"
+            raise MissingMapError(
+                f"{source.relative}: map archive {path.name} not found next to the scenario"
+                f" (log_map_archive_*.json found: {found}); pass --no-map to run without maps"
+            ) from None
+        return read_map_json(candidates[0])
 
 
 def _read_table(path: Path, name: str) -> tuple[pa.Table, dict[str, str]]:

@@ -115,7 +115,7 @@ def read_map_json(path: Path, backend: str | None = None) -> LaneGraph:
         The lane graph (world frame, metres), ``map_id`` = the file path.
 
     Raises:
-        MissingMapError: the file does not exist.
+        MissingMapError: the file does not exist or cannot be read (a folder, no permission).
         MapFormatError: not JSON, or a required key missing or mistyped (the message names the file
             and the lane), or a degenerate centerline.
     """
@@ -123,6 +123,8 @@ def read_map_json(path: Path, backend: str | None = None) -> LaneGraph:
         raw = path.read_bytes()
     except FileNotFoundError as exc:
         raise MissingMapError(f"{path}: Argoverse 2 map archive not found") from exc
+    except OSError as exc:
+        raise MissingMapError(f"{path}: cannot read the Argoverse 2 map archive: {exc}") from exc
     return parse_map_json(raw, str(path), backend)
 
 

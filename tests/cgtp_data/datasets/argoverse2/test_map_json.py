@@ -252,3 +252,11 @@ def test_lanes_with_and_without_centerlines_keep_their_own_points(backend: str) 
     assert rebuilt.shape == (CENTERLINE_FALLBACK_POINTS, 2)
     np.testing.assert_allclose(rebuilt[:, 1], 12.0)
     np.testing.assert_allclose(rebuilt[[0, -1], 0], [0.0, 9.0])
+
+
+@pytest.mark.unit
+def test_a_folder_in_place_of_the_archive_is_a_missing_map(tmp_path: Path) -> None:
+    folder = tmp_path / "log_map_archive_x.json"
+    folder.mkdir()
+    with pytest.raises(MissingMapError, match="log_map_archive_x.json: cannot read"):
+        read_map_json(folder)
