@@ -87,6 +87,7 @@ class LaneCandidate:
 
 
 _TURN_CODE: Final = {TurnDirection.NONE: 0, TurnDirection.LEFT: 1, TurnDirection.RIGHT: -1}
+_TURN_CODE_BY_VALUE: Final = {t.value: code for t, code in _TURN_CODE.items()}
 
 
 @dataclass(frozen=True, eq=False)
@@ -221,9 +222,12 @@ class LaneGraph:
         self._segments: list[LaneSegment | None] = (
             [segments[k] for k in order] if segments is not None else [None] * len(order)
         )
-        self._is_intersection = np.array([bool(columns.is_intersection[k]) for k in order], dtype=bool)
-        self._has_traffic_control = np.array([bool(columns.has_traffic_control[k]) for k in order], dtype=bool)
-        self._turn_code = np.array([_TURN_CODE[columns.turn_direction[k]] for k in order], dtype=np.int64)
+        order_index = np.asarray(order, dtype=np.intp)
+        self._is_intersection = np.asarray(columns.is_intersection, dtype=bool)[order_index]
+        self._has_traffic_control = np.asarray(columns.has_traffic_control, dtype=bool)[order_index]
+        # By the members' values: an Enum member hashes in Python, a str in C (a tenth of an AV2 map's graph).
+        turns = columns.turn_direction
+        self._turn_code = np.array([_TURN_CODE_BY_VALUE[turns[k]._value_] for k in order], dtype=np.int64)
         self._build_index(points, num_points)  # also rejects non-finite points, in one pass over the whole map
 
     def _degenerate(self, lane_id: int, shape: tuple[int, ...]) -> MapFormatError:
