@@ -52,7 +52,8 @@ class ObjectType(Enum):
 
     @property
     def code(self) -> int:
-        return _OBJECT_TYPE_CODES[self]
+        # By value: an Enum member hashes in Python, its str value in C (called for every track of a scene).
+        return _OBJECT_TYPE_CODES_BY_VALUE[self._value_]
 
     @property
     def default_box_length_width_m(self) -> tuple[float, float]:
@@ -65,6 +66,7 @@ _OBJECT_TYPE_CODES: Final = {
     ObjectType.CYCLIST: 3,
     ObjectType.OTHER: 4,
 }
+_OBJECT_TYPE_CODES_BY_VALUE: Final = {t.value: code for t, code in _OBJECT_TYPE_CODES.items()}
 
 
 @dataclass(frozen=True, eq=False)

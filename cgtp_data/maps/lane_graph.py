@@ -37,7 +37,7 @@ class TurnDirection(Enum):
     @property
     def code(self) -> int:
         """-1 right, 0 none, +1 left: the value written into lane feature vectors."""
-        return _TURN_CODE[self]
+        return _TURN_CODE_BY_VALUE[self._value_]
 
 
 @dataclass(frozen=True, eq=False)
