@@ -26,6 +26,7 @@ The rules (justified, and measured on the real Waymo samples, in ``docs/waymo.md
 
 from __future__ import annotations
 
+import itertools
 import math
 from collections.abc import Sequence
 from typing import Final
@@ -186,9 +187,12 @@ def crossing_pairs(
     codes_hit = np.unique(np.minimum(l1[hit], l2[hit]) * n + np.maximum(l1[hit], l2[hit]))
     if linked:
         # Linked lanes are dropped from the few crossing pairs, not from every pair of chords sharing a cell.
-        pairs = np.asarray(linked, dtype=np.int64).reshape(-1, 2)
-        codes_linked = np.minimum(pairs[:, 0], pairs[:, 1]) * n + np.maximum(pairs[:, 0], pairs[:, 1])
-        codes_hit = codes_hit[~np.isin(codes_hit, codes_linked)]
+        # fromiter and a search in the sorted links: a tenth of np.asarray on tuples and np.isin.
+        flat = np.fromiter(itertools.chain.from_iterable(linked), dtype=np.int64, count=2 * len(linked))
+        pairs = flat.reshape(-1, 2)
+        codes_linked = np.sort(np.minimum(pairs[:, 0], pairs[:, 1]) * n + np.maximum(pairs[:, 0], pairs[:, 1]))
+        at = np.minimum(np.searchsorted(codes_linked, codes_hit), len(codes_linked) - 1)
+        codes_hit = codes_hit[codes_linked[at] != codes_hit]
         if not codes_hit.size:
             return empty
     return np.stack([codes_hit // n, codes_hit % n], axis=1)
