@@ -35,6 +35,7 @@ from cgtp_data.config import FeatureConfig
 from cgtp_data.maps.lane_graph import LaneGraph
 from cgtp_data.scene import Track
 from cgtp_data.types import NDArrayF64, NDArrayI64
+from cgtp_data.vec2 import norm
 
 HEADING_MOTION_FLOOR_M: Final = 0.1
 """Net motion below this (a few times the tracking noise) tells no direction at all."""
@@ -55,7 +56,7 @@ class HeadingSource(Enum):
 def _span_m(xy: NDArrayF64) -> float:
     """Largest distance of any point from the last one, metres."""
     d = xy - xy[-1]
-    return float(np.sqrt((d * d).sum(axis=1)).max())
+    return float(norm(d).max())
 
 
 def _line_direction(steps: NDArrayI64, xy: NDArrayF64) -> tuple[float, float]:

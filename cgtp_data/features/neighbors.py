@@ -22,6 +22,7 @@ import numpy as np
 
 from cgtp_data.scene import ObjectType, Scene
 from cgtp_data.types import NDArrayBool, NDArrayF32, NDArrayF64, NDArrayI64
+from cgtp_data.vec2 import norm
 
 
 @dataclass(frozen=True, eq=False)
@@ -119,7 +120,7 @@ def select_surrounding(
     if cand.size == 0:
         return [partner]
     d = arrays.current_xy[cand] - ego_xy
-    dist = np.sqrt((d * d).sum(axis=1))
+    dist = norm(d)
     ids = np.array([arrays.track_ids[k] for k in cand])
     keys = (ids, dist, arrays.non_vehicle[cand]) if vehicles_first else (ids, dist)
     order = np.lexsort(keys)

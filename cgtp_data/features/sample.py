@@ -20,6 +20,7 @@ from cgtp_data.maps.lane_graph import LaneGraph
 from cgtp_data.scene import Scene, Track
 from cgtp_data.store.schema import F_A, AgentFeatures, Sample
 from cgtp_data.types import NDArrayBool, NDArrayF32, NDArrayF64, NDArrayI64, NDArrayU8
+from cgtp_data.vec2 import squared_norm
 
 _DUPLICATE_PATH_M = 0.25
 """Two paths whose common valid candidates are all closer than this are the same future lane."""
@@ -93,7 +94,7 @@ def _duplicate_of(goals: LaneGoals, n_valid: int, kept: list[LaneGoals], kept_va
         if (ax - bx) * (ax - bx) + (ay - by) * (ay - by) >= limit:
             continue
         d = goals.xy[:n] - other.xy[:n]
-        if float((d * d).sum(axis=1).max()) < limit:
+        if float(squared_norm(d).max()) < limit:
             return pos
     return None
 
@@ -217,7 +218,7 @@ def build_agent_features(
     if fut_valid.any():
         end = future[np.flatnonzero(fut_valid)[-1]]
         d = goal_xy - end
-        d2 = np.where(goal_valid, (d * d).sum(axis=1), np.inf)
+        d2 = np.where(goal_valid, squared_norm(d), np.inf)
         target_index = int(np.argmin(d2))
         target_offset = (end - goal_xy[target_index]).astype(np.float32)
 

@@ -16,6 +16,7 @@ import numpy as np
 
 from cgtp_data.errors import MapFormatError
 from cgtp_data.types import NDArrayBool, NDArrayF64, NDArrayI64
+from cgtp_data.vec2 import norm, squared_norm
 
 GRID_CELL_M: Final = 25.0
 """Side of a spatial-index cell; about one lane segment long, so a query touches few cells."""
@@ -66,7 +67,7 @@ class LaneSegment:
     @property
     def length_m(self) -> float:
         d = np.diff(self.centerline, axis=0)
-        return float(np.sqrt((d * d).sum(axis=1)).sum())
+        return float(norm(d).sum())
 
 
 @dataclass(frozen=True)
@@ -341,7 +342,7 @@ class LaneGraph:
         num_segs = num_points - 1
         self._seg_lane = np.repeat(np.arange(len(ids), dtype=np.int64), num_segs)
         d = self._seg_end - self._seg_start
-        seg_len = np.sqrt(d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1])  # = (d * d).sum(axis=1), six times faster
+        seg_len = norm(d)
         # Arc length at each segment's start, per lane: exclusive cumulative sum restarted per lane.
         before = np.cumsum(seg_len) - seg_len
         first_seg = np.cumsum(num_segs) - num_segs
@@ -467,10 +468,10 @@ class LaneGraph:
             return np.zeros(0, dtype=np.int64), empty, empty, empty
         a = self._seg_start[segs]
         ab = self._seg_end[segs] - a
-        len2 = (ab * ab).sum(axis=1)
+        len2 = squared_norm(ab)
         t = np.clip(((point - a) * ab).sum(axis=1) / np.maximum(len2, 1e-12), 0.0, 1.0)
         rel = a + t[:, None] * ab - point
-        dist = np.sqrt((rel * rel).sum(axis=1))
+        dist = norm(rel)
         keep = dist <= radius_m
         if not keep.any():
             return np.zeros(0, dtype=np.int64), empty, empty, empty

@@ -35,6 +35,7 @@ import numpy as np
 
 from cgtp_data.maps.lane_graph import TurnDirection
 from cgtp_data.types import NDArrayBool, NDArrayF64, NDArrayI64
+from cgtp_data.vec2 import norm
 
 CHORD_M: Final = 2.0
 """Centerlines are simplified to chords of about this length before the crossing and turn tests."""
@@ -55,7 +56,7 @@ def _arc_lengths(points: NDArrayF64, num_points: NDArrayI64) -> tuple[NDArrayF64
     """(arc length of each point from its lane's start, lane index of each point, lane lengths), metres."""
     lane = np.repeat(np.arange(len(num_points), dtype=np.int64), num_points)
     d = np.diff(points, axis=0)
-    seg = np.sqrt((d * d).sum(axis=1))
+    seg = norm(d)
     ends = np.cumsum(num_points)
     seg[ends[:-1] - 1] = 0.0  # no segment between the last point of a lane and the first of the next
     cum = np.concatenate([[0.0], np.cumsum(seg)])
