@@ -73,7 +73,7 @@ def _agent_vectors(
     vec[:, :, 4] = np.arange(1, t_obs, dtype=np.float32)[None, :]
     vec[:, :, 5] = types[:, None]
     vec[:, :, 6] = np.arange(o1, dtype=np.float32)[:, None]
-    vec[~vvalid] = 0.0
+    vec = np.where(vvalid[..., None], vec, np.float32(0.0))  # half the cost of vec[~vvalid] = 0.0
     return vec, vvalid, ids
 
 
@@ -160,8 +160,7 @@ def _goal_arrays(
     else:
         for k, lane in enumerate(lanes):
             local = to_agent(lane.xy, transform)
-            local[~lane.valid] = 0.0
-            xy[k] = local
+            xy[k] = np.where(lane.valid[:, None], local, 0.0)
             valid[k] = lane.valid
             ids[k] = lane.lane_segment_id
             flags[k] = lane.flags
