@@ -36,6 +36,7 @@ run slow_readers     python benchmarks/bench_real_preprocess.py --dataset argove
 run loader_persist   python benchmarks/bench_loader.py --samples 2000 --epochs 4 --persistent
 run loader_fresh     python benchmarks/bench_loader.py --samples 2000 --epochs 3
 run schema_layout    python benchmarks/bench_schema_layout.py --rounds 7
+run lane_index       python benchmarks/bench_lane_index.py
 if [ -n "${AB_BASE:-}" ]; then  # a git revision to pair the two slow readers against, e.g. AB_BASE=57d2e1f
   run ab_readers     python benchmarks/ab_readers.py --base "$AB_BASE" --dataset argoverse2 --dataset waymo --rounds 3
 fi
