@@ -19,7 +19,8 @@ For each setting it prints the best epoch of ``--epochs``:
 
 ``--no-slots`` sends batches the old way (one new shared-memory segment per batch) for comparison;
 ``--read-ahead on`` also gives the in-process reader a read-ahead thread (default: workers only);
-``--persistent`` keeps one loader (and its workers) for all epochs, as ``cgtp-train`` does.
+``--persistent`` keeps one loader (and its workers) for all epochs, as ``cgtp-train`` does;
+``--read-ahead-units N`` sets how many row groups the read-ahead decodes at once (default 2).
 """
 
 from __future__ import annotations
@@ -35,6 +36,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
+import cgtp_model.data as data_module  # noqa: E402
 from cgtp_data.store.schema import StoreDims  # noqa: E402
 from cgtp_model.data import StoreDataset, make_loader  # noqa: E402
 
@@ -101,7 +103,11 @@ def main() -> None:
     p.add_argument("--read-ahead", choices=["auto", "on", "off"], default="auto",
                    help="background read of the next row group: auto = in workers only")
     p.add_argument("--persistent", action="store_true", help="one loader and its workers for all epochs")
+    p.add_argument("--read-ahead-units", type=int, default=None,
+                   help="row groups decoded ahead with read-ahead (default: cgtp_model.data.READ_AHEAD_UNITS)")
     args = p.parse_args()
+    if args.read_ahead_units is not None:
+        data_module.READ_AHEAD_UNITS = args.read_ahead_units  # workers are forked: they inherit it
     read_ahead = {"auto": None, "on": True, "off": False}[args.read_ahead]
     with tempfile.TemporaryDirectory() as tmp:
         store = args.shards

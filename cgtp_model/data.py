@@ -33,6 +33,7 @@ GIL), and the epoch lives in shared memory so persistent workers follow :meth:`S
 
 from __future__ import annotations
 
+import collections
 import functools
 import logging
 import math
@@ -89,6 +90,10 @@ AGENT_READ_FIELDS: Final = (
 """Fields of each agent struct the loader reads (track-id strings are skipped for speed)."""
 
 TOP_READ_FIELDS: Final = ("sample_id", "has_future", "is_junction")
+READ_AHEAD_UNITS = 2
+"""Row groups decoded ahead, each in its own thread, when ``read_ahead`` is on (in DataLoader workers by
+default): two, so that a worker decodes on two cores while the main process only receives (Parquet decoding
+releases the GIL). ``benchmarks/bench_loader.py --read-ahead-units`` compares depths."""
 
 
 @dataclass
@@ -238,6 +243,9 @@ def open_store(store: Path | str) -> StoreInfo:
             meta = fs_root.parquet_file(entry.path).metadata
         except FileNotFoundError as exc:
             raise StoreError(f"{path}: listed in {where} but missing; re-run cgtp-preprocess") from exc
+        except (OSError, pa.ArrowException) as exc:
+            raise StoreError(f"{path}: not a readable Parquet shard ({exc}); cgtp-shards validate names every"
+                             " problem of the store") from exc
         schema_meta = meta.schema.to_arrow_schema().metadata
         check_schema_version(schema_meta, str(path))
         raw_dims = (schema_meta or {}).get(META_DIMS)
@@ -306,7 +314,12 @@ def read_unit(path: str, row_group: int, lane_ids: bool = True) -> dict[str, np.
     ``lane_ids=False`` skips the (K,) int64 lane-segment ids (only the CR metric needs them).
     ``path`` is a local path or a URL.
     """
-    pf = open_parquet(path)
+    try:
+        pf = open_parquet(path)
+    except FileNotFoundError as exc:
+        raise StoreError(f"{path}: shard missing (deleted since the store was opened?)") from exc
+    except (OSError, pa.ArrowException) as exc:
+        raise StoreError(f"{path}: not a readable Parquet shard ({exc})") from exc
     check_schema_version(pf.schema_arrow.metadata, path)
     try:
         table = pf.read_row_group(row_group, columns=_read_columns(lane_ids))
@@ -714,8 +727,8 @@ class StoreDataset(IterableDataset[PairBatch]):
         rank, world_size: distributed position; ``None`` reads ``torch.distributed`` if initialised.
         limit: read at most this many units (row groups) per epoch, over all consumers (smoke runs).
         lane_ids: also read the goal lane-segment ids (needed by the CR metric, not by training).
-        read_ahead: read the next row group in a background thread while the current one is collated;
-            None: in DataLoader workers only (the main process stays single-threaded).
+        read_ahead: read the next :data:`READ_AHEAD_UNITS` row groups in background threads while the
+            current one is collated; None: in DataLoader workers only (the main process stays single-threaded).
         pair_types: keep only the samples whose two agents are of these object types (``vehicle``,
             ``pedestrian``, ``cyclist``, ``other``); None: all. See :func:`pair_type_rows`.
     """
@@ -815,19 +828,23 @@ class StoreDataset(IterableDataset[PairBatch]):
         return arrays
 
     def _read(self, units: list[tuple[str, int, int]], read_ahead: bool) -> Iterator[dict[str, np.ndarray]]:
-        """Decoded units in order; with ``read_ahead`` the next one is read in a thread meanwhile."""
+        """Decoded units in order; with ``read_ahead`` the next :data:`READ_AHEAD_UNITS` are read in threads."""
         if not read_ahead or len(units) < 2:
             for path, row_group, _ in units:
                 yield self._read_unit(path, row_group)
             return
-        pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="cgtp-read-ahead")
+        depth = max(1, READ_AHEAD_UNITS)
+        pool = ThreadPoolExecutor(max_workers=depth, thread_name_prefix="cgtp-read-ahead")
         try:
-            pending: Future[dict[str, np.ndarray]] = pool.submit(self._read_unit, units[0][0], units[0][1])
-            for path, row_group, _ in units[1:]:
-                current = pending.result()
-                pending = pool.submit(self._read_unit, path, row_group)
+            pending: collections.deque[Future[dict[str, np.ndarray]]] = collections.deque(
+                pool.submit(self._read_unit, path, row_group) for path, row_group, _ in units[:depth]
+            )
+            for path, row_group, _ in units[depth:]:
+                current = pending.popleft().result()
+                pending.append(pool.submit(self._read_unit, path, row_group))
                 yield current
-            yield pending.result()
+            while pending:
+                yield pending.popleft().result()
         finally:
             pool.shutdown(wait=True, cancel_futures=True)
 

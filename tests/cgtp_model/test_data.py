@@ -10,6 +10,7 @@ import pyarrow.parquet as pq
 import pytest
 import torch
 
+import cgtp_model.data as data_module
 from cgtp_data.errors import SchemaMismatchError, StoreError
 from cgtp_data.store.schema import F_A, F_L, META_SCHEMA_VERSION
 from cgtp_model.data import StoreDataset, make_loader, open_store
@@ -171,3 +172,42 @@ def test_pair_type_rows_read_only_the_type_columns(mixed_store: Path, monkeypatc
     monkeypatch.setattr(pq.ParquetFile, "read_row_group", spy)
     data.pair_type_rows(open_store(mixed_store), ["vehicle"])
     assert asked and all(cols == ["agent_a.object_type", "agent_b.object_type"] for cols in asked)
+
+
+@pytest.mark.unit
+@pytest.mark.parametrize("depth", [1, 2, 5, 40])
+def test_read_ahead_gives_the_same_batches_at_any_depth(tiny_store: Path, depth: int,
+                                                        monkeypatch: pytest.MonkeyPatch) -> None:
+    def batches(read_ahead: bool) -> list[tuple[list[str], torch.Tensor]]:
+        ds = StoreDataset(tiny_store, batch_size=5, shuffle=True, shuffle_buffer=12, seed=4, read_ahead=read_ahead)
+        ds.set_epoch(1)
+        return [(b.sample_id, b.a.goal_xy) for b in ds]
+
+    monkeypatch.setattr(data_module, "READ_AHEAD_UNITS", depth)
+    plain, ahead = batches(False), batches(True)
+    assert [ids for ids, _ in ahead] == [ids for ids, _ in plain] and len(plain) == 10  # 48 rows, 6 units
+    for (_, x), (_, y) in zip(ahead, plain, strict=True):
+        assert torch.equal(x, y)
+
+
+@pytest.mark.unit
+def test_read_ahead_reports_a_unit_that_cannot_be_read(tiny_store: Path, tmp_path: Path,
+                                                       monkeypatch: pytest.MonkeyPatch) -> None:
+    store = tmp_path / "store"
+    shutil.copytree(tiny_store, store)
+    monkeypatch.setattr(data_module, "READ_AHEAD_UNITS", 2)
+    ds = StoreDataset(store, batch_size=5, shuffle=False, read_ahead=True)
+    shard = sorted((store / "shards").glob("*.parquet"))[-1]
+    shard.unlink()  # after the store was opened: the read in a read-ahead thread fails
+    with pytest.raises(StoreError, match=f"{shard.name}: shard missing"):
+        list(ds)
+
+
+@pytest.mark.unit
+def test_a_corrupt_shard_footer_is_a_store_error_naming_it(tiny_store: Path, tmp_path: Path) -> None:
+    store = tmp_path / "store"
+    shutil.copytree(tiny_store, store)
+    shard = sorted((store / "shards").glob("*.parquet"))[-1]
+    shard.write_bytes(b"PAR1 not a parquet file PAR1")
+    with pytest.raises(StoreError, match=f"{shard.name}: not a readable Parquet shard"):
+        StoreDataset(store, batch_size=5)
