@@ -32,7 +32,7 @@ class LaneGoals:
 def lane_flag_bits_array(graph: LaneGraph, lane_ids: Sequence[int]) -> NDArrayU8:
     """(n,) uint8 ``FLAG_*`` bits of each lane (intersection, traffic control, left / right turn), in one pass
     over the graph's flag arrays."""
-    inter, turn, control = graph.flags(np.asarray(lane_ids, dtype=np.int64))
+    inter, turn, control = graph.flags(lane_ids)
     bits = np.where(inter, FLAG_INTERSECTION, 0) | np.where(control, FLAG_TRAFFIC_CONTROL, 0)
     bits |= np.where(turn == TurnDirection.LEFT.code, FLAG_TURN_LEFT, 0)
     bits |= np.where(turn == TurnDirection.RIGHT.code, FLAG_TURN_RIGHT, 0)

@@ -72,11 +72,12 @@ class SceneArrays:
         gap = np.where(has_prev, last - prev, 1).astype(np.float64)
         velocity = np.where(has_prev[:, None], (last_xy - prev_xy) / gap[:, None], 0.0)
         ahead = (t_obs - 1 - np.maximum(last, 0)).astype(np.float64)
+        type_code = np.array([t.object_type.code for t in scene.tracks], dtype=np.float32)
         return cls(
             xy=xy,
             valid=valid,
-            type_code=np.array([t.object_type.code for t in scene.tracks], dtype=np.float32),
-            non_vehicle=np.array([t.object_type is not ObjectType.VEHICLE for t in scene.tracks], dtype=bool),
+            type_code=type_code,
+            non_vehicle=type_code != ObjectType.VEHICLE.code,  # codes are one per type
             num_observed=valid.sum(axis=1),
             num_vectors=(valid[:, :-1] & valid[:, 1:]).sum(axis=1),
             last_step=last.astype(np.int64),

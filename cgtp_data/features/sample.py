@@ -48,8 +48,7 @@ def check_pair(scene: Scene, cfg: FeatureConfig) -> None:
                 f"{scene.source_file}: agent {role} (track {track.track_id}) has {int(obs.sum())} observed"
                 f" points, fewer than the {cfg.min_history_points} needed"
             )
-        pts = track.xy[track.valid]
-        if not np.isfinite(pts).all():
+        if not np.isfinite(track.xy).all() and not np.isfinite(track.xy[track.valid]).all():
             raise SceneError(f"{scene.source_file}: agent {role} (track {track.track_id}) has NaN/inf positions")
 
 
@@ -157,14 +156,15 @@ def _goal_arrays(
         xy[0, :, 1] = cfg.goal_spacing_m * np.arange(g, dtype=np.float32)
         valid[0] = True
         lane_valid[0] = True
-    else:
-        for k, lane in enumerate(lanes):
-            local = to_agent(lane.xy, transform)
-            xy[k] = np.where(lane.valid[:, None], local, 0.0)
-            valid[k] = lane.valid
-            ids[k] = lane.lane_segment_id
-            flags[k] = lane.flags
-            lane_valid[k] = True
+    elif lanes:
+        n = len(lanes)
+        lane_xy = np.stack([lane.xy for lane in lanes])  # (n, G, 2), world frame
+        valid[:n] = [lane.valid for lane in lanes]
+        # One transform for all lanes: the same rows as one call per lane, in a fraction of the calls.
+        xy[:n] = np.where(valid[:n, :, None], to_agent(lane_xy.reshape(n * g, 2), transform).reshape(n, g, 2), 0.0)
+        ids[:n] = [lane.lane_segment_id for lane in lanes]
+        flags[:n] = [lane.flags for lane in lanes]
+        lane_valid[:n] = True
     return xy.reshape(p * g, 2), valid.reshape(p * g), ids.reshape(p * g), flags.reshape(p * g), lane_valid
 
 

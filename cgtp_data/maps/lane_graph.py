@@ -299,7 +299,7 @@ class LaneGraph:
             arc_m: (M,) float64, each point's arc length from the start of its own lane, metres.
             entry: (M,) int64, the index into ``lane_ids`` each point comes from.
         """
-        k = np.fromiter((self._position[i] for i in lane_ids), dtype=np.int64, count=len(lane_ids))
+        k = np.fromiter(map(self._position.__getitem__, lane_ids), dtype=np.int64, count=len(lane_ids))
         counts = self._point_count_arr[k]
         entry = np.repeat(np.arange(len(k), dtype=np.int64), counts)
         # Point j of entry e sits at first[e] + j: the entry's first point plus the rank within the entry.
@@ -512,8 +512,11 @@ class LaneGraph:
         segs = np.unique(self._segments_near(center, half))
         return np.unique(self._index_lane_ids[self._seg_lane[segs]])
 
-    def flags(self, lane_ids: NDArrayI64) -> tuple[NDArrayBool, NDArrayI64, NDArrayBool]:
-        """(is_intersection, turn_code, has_traffic_control) for each lane id."""
-        position = self._position
-        k = np.fromiter((position[int(i)] for i in lane_ids), dtype=np.int64, count=len(lane_ids))
+    def flags(self, lane_ids: Sequence[int] | NDArrayI64) -> tuple[NDArrayBool, NDArrayI64, NDArrayBool]:
+        """(is_intersection, turn_code, has_traffic_control) for each lane id.
+
+        Raises:
+            KeyError: an id not in the map.
+        """
+        k = np.fromiter(map(self._position.__getitem__, lane_ids), dtype=np.int64, count=len(lane_ids))
         return self._is_intersection[k], self._turn_code[k], self._has_traffic_control[k]
