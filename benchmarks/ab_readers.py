@@ -10,7 +10,9 @@ temporary folder outside the repository), then with the working tree, and prints
     python benchmarks/ab_readers.py --base 57d2e1f --dataset argoverse2 --dataset waymo --rounds 3
 
 Both sides run the same benchmark code: the working tree's ``bench_real_preprocess.py`` imported with the
-package of the side being measured (the script asserts which package it got).
+package of the side being measured (the script asserts which package it got). Each round also times a fixed
+pure-Python loop (``machine``, CPU seconds; lower is faster) so that a reader can see how fast the machine
+itself ran at that minute.
 """
 
 from __future__ import annotations
@@ -20,6 +22,7 @@ import os
 import subprocess
 import sys
 import tempfile
+import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -50,6 +53,15 @@ def _measure(tree: Path, dataset: str, copies: int, work: Path) -> float:
     return float(out.stdout.strip().splitlines()[-1])
 
 
+def _machine_s() -> float:
+    """CPU seconds of a fixed pure-Python loop: the machine's own speed at this minute (lower is faster)."""
+    start = time.process_time()
+    total = 0
+    for i in range(3_000_000):
+        total += i * i
+    return time.process_time() - start
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--base", required=True, help="the commit to compare with (any git revision)")
@@ -63,13 +75,14 @@ def main() -> None:
         subprocess.run(["git", "-C", str(ROOT), "worktree", "add", "--detach", "-q", str(base), args.base], check=True)
         try:
             print(f"base {args.base} against the working tree ({ROOT}); scenes per CPU-second")
-            print("| round | dataset | base | working tree | change |")
-            print("|---:|---|---:|---:|---:|")
+            print("| round | dataset | base | working tree | change | machine |")
+            print("|---:|---|---:|---:|---:|---:|")
             for r in range(1, args.rounds + 1):
                 for dataset in datasets:
                     old = _measure(base, dataset, args.copies, Path(tmp) / "run")
                     new = _measure(ROOT, dataset, args.copies, Path(tmp) / "run")
-                    print(f"| {r} | {dataset} | {old:.1f} | {new:.1f} | {100 * (new / old - 1):+.0f} % |", flush=True)
+                    print(f"| {r} | {dataset} | {old:.1f} | {new:.1f} | {100 * (new / old - 1):+.0f} % |"
+                          f" {_machine_s():.2f} s |", flush=True)
         finally:
             subprocess.run(["git", "-C", str(ROOT), "worktree", "remove", "--force", str(base)], check=False)
 
