@@ -27,6 +27,7 @@ import pyarrow.parquet as pq
 
 from cgtp_data.errors import StoreError
 from cgtp_data.store.reader import FeatureStore
+from cgtp_data.store.schema import decode_batch
 from cgtp_model.metrics.modes import hidden_intention_metrics
 
 LABEL_COLUMNS: Final = ("sample_id", "has_future", "latent_decision", "decision_probability", "mode_endpoint_xy")
@@ -103,19 +104,6 @@ def intention_metrics_from_predictions(predictions: Path | str, store: Path | st
     missing = [c for c in need if c not in table.column_names]
     if missing:
         raise StoreError(f"{predictions}: predictions table lacks column(s) {missing}")
-    n = table.num_rows
-
-    def fixed(name: str) -> np.ndarray:
-        col = table.column(name).combine_chunks()
-        shape = [n]
-        t = col.type
-        while hasattr(t, "list_size"):
-            shape.append(t.list_size)
-            t = t.value_type
-        flat = col
-        for _ in range(len(shape) - 1):
-            flat = flat.flatten()
-        return np.asarray(flat.to_numpy()).reshape(shape)
-
-    return intention_metrics(table.column("sample_id").to_pylist(), fixed("traj_a"), fixed("traj_b"), fixed("score"),
+    arrays = decode_batch(table.select(["score", "traj_a", "traj_b"]))  # nested fixed-size lists to (n, ...) arrays
+    return intention_metrics(table.column("sample_id").to_pylist(), arrays["traj_a"], arrays["traj_b"], arrays["score"],
                              read_intention_labels(store), ks)

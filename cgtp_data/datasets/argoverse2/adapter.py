@@ -223,15 +223,15 @@ class Argoverse2Adapter(DatasetAdapter):
         path = folder / f"{MAP_PREFIX}{scenario_id}.json"
         try:
             return read_map_json(path)  # no existence check first: one system call less per scene
-        except MissingMapError:
-            pass
-        candidates = sorted(folder.glob(f"{MAP_PREFIX}*.json"))
-        if len(candidates) != 1:
-            found = ", ".join(p.name for p in candidates) or "none"
-            raise MissingMapError(
-                f"{source.relative}: map archive {path.name} not found next to the scenario"
-                f" (log_map_archive_*.json found: {found}); pass --no-map to run without maps"
-            ) from None
+        except MissingMapError as missing:
+            # Not under the scenario's name: the one archive of the folder, whatever it is called.
+            candidates = sorted(folder.glob(f"{MAP_PREFIX}*.json"))
+            if len(candidates) != 1:
+                found = ", ".join(p.name for p in candidates) or "none"
+                raise MissingMapError(
+                    f"{source.relative}: map archive {path.name} not found next to the scenario"
+                    f" (log_map_archive_*.json found: {found}); pass --no-map to run without maps"
+                ) from missing
         return read_map_json(candidates[0])
 
 
