@@ -14,8 +14,11 @@ Stages (each is skipped when its output is already complete, so a killed run res
    (``amp = "auto"``: the precision this machine suits), ``--parallel`` runs at a time. The budget is CPU time of
    the training process (validation excluded), so runs that share the machine get the same compute. ``best.pt``
    is chosen on the validation store by joint minFDE at K = 6. Then the best of CGTP and its variants on
-   validation joint MR@6 gets seeds 1 and 2 too. Each run records its identity (``run_identity.json``: budget,
-   code tree, CPU, native bf16, precision, threads). Rerunning with a larger ``--budget-minutes`` resumes every
+   validation joint MR@6 gets seeds 1 and 2 too. Seed 0 of CGTP, TNT and the variants trains first, then CGTP's
+   and TNT's other seeds, then the other baselines (:func:`training_order`); a checkpoint every
+   :data:`SAVE_EVERY_STEPS` steps bounds what a killed driver loses. Each run records its identity
+   (``run_identity.json``: budget, the code the run executes, the stores' content, CPU, native bf16, precision,
+   threads). Rerunning with a larger ``--budget-minutes`` resumes every
    run from its checkpoint to the new budget; a run made by other code or on another CPU is skipped (or, with
    ``--restart-stale``, moved aside and started again), never resumed into a mix.
 4. **eval**: each run's ``best.pt`` (and constant velocity) on the test store, one inference at K = 25, then
@@ -34,6 +37,7 @@ The test split is never used to choose anything: no hyper-parameter here was set
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import os
 import subprocess
@@ -85,10 +89,18 @@ A variant whose config is not in the checkout is left out (and said so)."""
 VARIANT_SEEDS: Final = (1, 2)
 ROW_ORDER = ("CGTP", *(v.row for v in VARIANTS), "CGTP w/o interactive loss", "TNT", "VectorNet", "VectorNet(noGNN)",
              "LSTM-ED", "constant velocity", "ground truth", "oracle")
+SAVE_EVERY_STEPS: Final = 40
+"""Mid-epoch checkpoints (a few CPU-minutes apart): a driver killed with its session loses at most that much, and
+the resume continues the same data order (``tests/cgtp_model`` checks a mid-epoch resume against an unbroken run)."""
 SELECTION_METRIC: Final = "val_MR6"
 """What picks the best CGTP variant: joint MR@6 on the validation store (never the test store)."""
-CODE_PATHS: Final = ("cgtp_model", "cgtp_data", "pipelines")
-"""The trees whose content a run's results depend on: a run matches another's code when these match."""
+WHOLE_TREES: Final = ("cgtp_model", "pipelines")
+"""Trees a run depends on as a whole: the model package (its lazy imports included) and the shipped configs."""
+DATA_SIDE: Final = "cgtp_data"
+"""Of this package a run depends only on the modules the model package imports (the store reader, its schema and
+errors), found by :func:`training_code_paths`; the preprocessing code reaches a run only through the stores,
+whose shard checksums are part of a run's identity (:func:`data_identity`). So a change to the readers or the
+feature code (issue 22) leaves finished runs valid, while a change to the loader does not."""
 
 
 def _log(msg: str) -> None:
@@ -136,20 +148,55 @@ def _git(*args: str) -> str:
     return subprocess.run(["git", *args], cwd=REPO, check=True, capture_output=True, text=True).stdout.strip()
 
 
+@functools.lru_cache(maxsize=1)
+def training_code_paths() -> tuple[str, ...]:
+    """Repository paths of the code a training or evaluation run executes: :data:`WHOLE_TREES`, and each module
+    of :data:`DATA_SIDE` that importing every module of ``cgtp_model`` loads (found in a fresh interpreter)."""
+    probe = (
+        "import importlib, pkgutil, sys\n"
+        "import cgtp_model\n"
+        "for m in pkgutil.walk_packages(cgtp_model.__path__, 'cgtp_model.'):\n"
+        "    importlib.import_module(m.name)\n"
+        f"print('\\n'.join(sorted(v.__file__ for k, v in sys.modules.items() if k.split('.')[0] == {DATA_SIDE!r} "
+        "and getattr(v, '__file__', None))))\n"
+    )
+    out = subprocess.run([sys.executable, "-c", probe], cwd=REPO, check=True, capture_output=True, text=True).stdout
+    data_files = sorted(str(Path(f).resolve().relative_to(REPO)) for f in out.split())
+    return (*WHOLE_TREES, *data_files)
+
+
+@functools.lru_cache(maxsize=1)
 def code_identity() -> dict[str, Any]:
-    """The checkout's commit and the content hash of the code a run depends on (:data:`CODE_PATHS`).
+    """The checkout's commit and the content hash of the code a run executes (:func:`training_code_paths`).
 
-    ``code`` is the git tree of those paths at HEAD, so a commit that only touches docs or benchmarks keeps it and
-    a run may resume across such commits; ``dirty`` says those paths differ from HEAD (such runs are never mixed
-    with committed ones).
+    ``code`` hashes the git objects of those paths at HEAD, so a commit that touches only docs, benchmarks or the
+    preprocessing code keeps it and a run may resume across such commits; ``dirty`` says those paths differ from
+    HEAD (such runs are never mixed with committed ones).
     """
-    trees = [_git("rev-parse", f"HEAD:{path}") for path in CODE_PATHS]
-    dirty = bool(_git("status", "--porcelain", "--", *CODE_PATHS))
-    return {"commit": _git("rev-parse", "--short", "HEAD"), "code": "-".join(t[:10] for t in trees), "dirty": dirty}
+    import hashlib
+
+    paths = training_code_paths()
+    objects = [f"{path}:{_git('rev-parse', f'HEAD:{path}')}" for path in paths]
+    dirty = bool(_git("status", "--porcelain", "--", *paths))
+    digest = hashlib.sha1("\n".join(objects).encode()).hexdigest()[:16]
+    return {"commit": _git("rev-parse", "--short", "HEAD"), "code": digest, "dirty": dirty}
 
 
-def run_identity(run: Run, budget_min: float) -> dict[str, Any]:
-    """What two runs must share to sit in one table: budget, code, machine, precision and threads.
+def data_identity(stores: dict[str, Path]) -> str:
+    """A digest of the training, validation and test stores' content: every shard's sha256 from the manifests."""
+    import hashlib
+
+    from cgtp_data.store.manifest import read_manifest
+
+    h = hashlib.sha1()
+    for split in sorted(stores):
+        for shard in read_manifest(stores[split]).shards:
+            h.update(f"{split}/{shard.path}:{shard.sha256}\n".encode())
+    return h.hexdigest()[:16]
+
+
+def run_identity(run: Run, budget_min: float, stores: dict[str, Path]) -> dict[str, Any]:
+    """What two runs must share to sit in one table: budget, code, data, machine, precision and threads.
 
     The precision is what the run's shipped config (``amp = "auto"``) resolves to on this machine, at the one
     thread every run trains with.
@@ -160,7 +207,8 @@ def run_identity(run: Run, budget_min: float) -> dict[str, Any]:
     code = code_identity()
     config = load_run_config(REPO / run.config)
     precision = resolve_precision(config.train.amp, "cpu")
-    return {"budget_min": budget_min, "code": code["code"], "dirty": code["dirty"], "cpu": cpu_model(),
+    return {"budget_min": budget_min, "code": code["code"], "dirty": code["dirty"], "data": data_identity(stores),
+            "cpu": cpu_model(),
             "cpu_native_bf16": cpu_native_bf16().native, "precision": precision.name, "threads": 1}
 
 
@@ -178,7 +226,7 @@ def _train_one(run: Run, work: Path, stores: dict[str, Path], budget_min: float,
     machine resumes from its checkpoint (the budget already used is kept in ``last.pt``). A run of other code or
     another machine is left alone (and said so) unless ``restart_stale``, which moves it aside."""
     out = work / "runs" / run.name
-    ident = run_identity(run, budget_min)
+    ident = run_identity(run, budget_min, stores)
     started = _read_json(out / "run_identity.json")
     done = _read_json(out / "train_done.json")
     if started is not None and not _same_but_budget(started, ident):
@@ -198,7 +246,8 @@ def _train_one(run: Run, work: Path, stores: dict[str, Path], budget_min: float,
         return
     cmd = [_bin("cgtp-train"), "--shards", stores["train"], "--val-shards", stores["val"], "--config",
            REPO / run.config, "--model", run.model, "--seed", run.seed, "--out", out,
-           "--max-minutes", budget_min, "--budget-clock", "cpu", "--no-progress"]
+           "--max-minutes", budget_min, "--budget-clock", "cpu", "--no-progress",
+           "--save-every-steps", SAVE_EVERY_STEPS]
     if (out / "checkpoints" / "last.pt").exists():
         cmd.append("--resume")
     out.mkdir(parents=True, exist_ok=True)
@@ -252,6 +301,19 @@ def best_cgtp_variant(work: Path, variants: Sequence[Run]) -> Run | None:
     _log(f"best CGTP variant on validation {SELECTION_METRIC}: {best.row} ({value:.3f}); "
          + ", ".join(f"{r.row} {v:.3f}" for v, r in scored))
     return None if best.row == "CGTP" else best
+
+
+def training_order(runs: Sequence[Run]) -> list[Run]:
+    """The order runs are trained in, so that a table cut short by a session's end says the most: seed 0 of CGTP,
+    TNT and the variants first (the variant choice needs them), then CGTP's and TNT's other seeds, then the rest."""
+    first = {"CGTP", "TNT", *(v.row for v in VARIANTS)}
+
+    def rank(run: Run) -> int:
+        if run.row in first and run.seed == 0:
+            return 0
+        return 1 if run.row in ("CGTP", "TNT") else 2
+
+    return sorted(runs, key=rank)  # stable: RUNS order within a rank
 
 
 def seeds_of(run: Run, seeds: Sequence[int]) -> list[Run]:
@@ -322,7 +384,7 @@ def evaluate_all(work: Path, stores: dict[str, Path], runs: Sequence[Run]) -> No
     for name, row, ckpt in jobs:
         out = work / "eval" / f"{name}.json"
         if ckpt is None:
-            identity: dict[str, Any] | None = {"code": code_identity()["code"]}
+            identity: dict[str, Any] | None = {"code": code_identity()["code"], "data": data_identity(stores)}
         else:
             done = _read_json(ckpt.parent.parent / "train_done.json")
             identity = None if done is None else done["identity"]
@@ -406,15 +468,16 @@ def _cell(results: list[dict[str, Any]], group: str, k: str, *path: str) -> list
     return out
 
 
-def matching_results(work: Path, runs: Sequence[Run], budget_min: float) -> dict[str, list[dict[str, Any]]]:
+def matching_results(work: Path, stores: dict[str, Path], runs: Sequence[Run],
+                     budget_min: float) -> dict[str, list[dict[str, Any]]]:
     """Each row's evaluations of runs that finished at ``budget_min`` with today's code, machine and precision.
 
     Anything else in ``work/eval`` (another budget, other code, another CPU, a run still training) is left out and
     logged: a table mixes none of them.
     """
     results: dict[str, list[dict[str, Any]]] = {}
-    wanted = {r.name: run_identity(r, budget_min) for r in runs}
-    wanted["constant-velocity"] = {"code": code_identity()["code"]}
+    wanted = {r.name: run_identity(r, budget_min, stores) for r in runs}
+    wanted["constant-velocity"] = {"code": code_identity()["code"], "data": data_identity(stores)}
     for path in sorted((work / "eval").glob("*.json")):
         r = json.loads(path.read_text())
         expected = wanted.get(r["run"])
@@ -428,7 +491,7 @@ def matching_results(work: Path, runs: Sequence[Run], budget_min: float) -> dict
 
 
 def build_table(work: Path, stores: dict[str, Path], budget_min: float, runs: Sequence[Run]) -> str:
-    results = matching_results(work, runs, budget_min)
+    results = matching_results(work, stores, runs, budget_min)
     if not results:
         raise SystemExit(f"no finished, evaluated run in {work} matches budget {budget_min} CPU-minutes, this code "
                          "and this machine: nothing to tabulate")
@@ -437,7 +500,7 @@ def build_table(work: Path, stores: dict[str, Path], budget_min: float, runs: Se
     test = stores["test"]
     kinds, junctions = _store_groups(test)
     oracle = _oracle(test, kinds, junctions)
-    ident = run_identity(runs[0], budget_min)  # what every row of the table matched
+    ident = run_identity(runs[0], budget_min, stores)  # what every row of the table matched
     seeds = ", ".join(f"{row} {len(rs)}" for row, rs in results.items() if row != "constant velocity")
     lines = [f"Budget: {budget_min:g} CPU-minutes of training per run at one thread, precision "
              f"{ident['precision']} (`amp = \"auto\"` on {ident['cpu']}, native bf16: {ident['cpu_native_bf16']}), "
@@ -497,7 +560,8 @@ def write_docs(table: str) -> None:
 CURVE_ROWS: Final = ("CGTP", "TNT")
 
 
-def learning_curve(work: Path, runs: Sequence[Run], budget_min: float, path: Path) -> Path | None:
+def learning_curve(work: Path, stores: dict[str, Path], runs: Sequence[Run], budget_min: float,
+                   path: Path) -> Path | None:
     """Validation joint MR@6 against training CPU-minutes, every seed of CGTP and TNT that finished at
     ``budget_min`` (``metrics.csv`` rows: each epoch's validation and the final one at the budget)."""
     import csv
@@ -514,7 +578,7 @@ def learning_curve(work: Path, runs: Sequence[Run], budget_min: float, path: Pat
         if run.row not in CURVE_ROWS:
             continue
         done = _read_json(work / "runs" / run.name / "train_done.json")
-        if done is None or done["identity"] != run_identity(run, budget_min):
+        if done is None or done["identity"] != run_identity(run, budget_min, stores):
             continue
         rows = list(csv.DictReader((work / "runs" / run.name / "metrics.csv").open()))
         pts = [(float(r["budget_used_s"]) / 60.0, float(r[SELECTION_METRIC])) for r in rows
@@ -557,7 +621,7 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     work = args.workdir.resolve()
     work.mkdir(parents=True, exist_ok=True)
-    runs = [r for r in (*RUNS, *available_variants()) if args.only is None or r.name in args.only]
+    runs = training_order([r for r in (*RUNS, *available_variants()) if args.only is None or r.name in args.only])
     stores = build_data(work, args.train_scenes, args.eval_scenes, args.jobs)
     if args.stage in ("all", "train"):
         train_all(work, stores, args.budget_minutes, args.parallel, runs, args.restart_stale)
@@ -573,11 +637,11 @@ def main(argv: list[str] | None = None) -> int:
         table = build_table(work, stores, args.budget_minutes, runs)
         (work / "table.md").write_text(table)
         print(table)
-        curve = learning_curve(work, runs, args.budget_minutes, work / "learning_curve.png")
+        curve = learning_curve(work, stores, runs, args.budget_minutes, work / "learning_curve.png")
         if args.write_docs:
             write_docs(table)
             if curve is not None:
-                learning_curve(work, runs, args.budget_minutes, REPO / "docs" / "results_learning_curve.png")
+                learning_curve(work, stores, runs, args.budget_minutes, REPO / "docs" / "results_learning_curve.png")
     return 0
 
 
