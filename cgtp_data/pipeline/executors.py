@@ -6,6 +6,7 @@ over the same chunks, so the store's files and rows do not depend on which one r
 
 from __future__ import annotations
 
+import functools
 import logging
 import os
 import uuid
@@ -42,8 +43,44 @@ class SerialExecutor:
             yield fn(item)
 
 
+DRIVER_POLL_S: Final = 0.5
+"""How often a worker process checks that the driver that started it is still alive."""
+_watched_driver: int | None = None
+
+
+def _exit_when_orphaned(driver_pid: int) -> None:
+    """Ends this worker process once its parent is no longer ``driver_pid`` (the driver died, even by SIGKILL).
+
+    loky's workers otherwise outlive a killed driver: each sleeps on its task queue forever, holding 150+ MiB and
+    keeping the resource trackers alive with it. A worker killed here is mid-chunk at worst, and every write of a
+    chunk is atomic, so the resumed run redoes that chunk from its journal.
+    """
+    import threading
+    import time
+
+    def watch() -> None:
+        while os.getppid() == driver_pid:
+            time.sleep(DRIVER_POLL_S)
+        os._exit(1)
+
+    threading.Thread(target=watch, name="cgtp-driver-watch", daemon=True).start()
+
+
+def _call_in_worker(driver_pid: int, fn: Callable[[T], R], item: T) -> R:
+    """``fn(item)`` in a worker process, which first starts watching its driver (once per process)."""
+    global _watched_driver
+    if _watched_driver != driver_pid and os.getppid() == driver_pid:
+        _watched_driver = driver_pid
+        _exit_when_orphaned(driver_pid)
+    return fn(item)
+
+
 class JoblibExecutor:
-    """Worker processes through joblib's loky backend; items are dispatched one at a time."""
+    """Worker processes through joblib's loky backend; items are dispatched one at a time.
+
+    Each worker exits on its own when the driver dies (:func:`_exit_when_orphaned`), so a killed run leaves no
+    processes behind.
+    """
 
     def __init__(self, n_jobs: int) -> None:
         if n_jobs < 1:
@@ -58,7 +95,8 @@ class JoblibExecutor:
         from joblib import Parallel, delayed
 
         parallel = Parallel(n_jobs=self._n_jobs, backend="loky", batch_size=1, return_as="generator_unordered")
-        yield from parallel(delayed(fn)(item) for item in items)
+        call = functools.partial(_call_in_worker, os.getpid(), fn)
+        yield from parallel(delayed(call)(item) for item in items)
 
 
 class DaskExecutor:
