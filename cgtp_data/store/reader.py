@@ -22,9 +22,11 @@ from __future__ import annotations
 
 import hashlib
 import logging
+from collections import OrderedDict
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Final
 
 import numpy as np
 import pyarrow as pa
@@ -47,6 +49,10 @@ from cgtp_data.store.schema import (
 
 logger = logging.getLogger(__name__)
 
+MAX_OPEN_SHARDS: Final = 4
+"""Shards a :class:`FeatureStore` keeps open. An open ``ParquetFile`` holds on to what it has read (about 1.4 MiB
+per 2.3 MB shard), so a reader that kept every shard open grew with the store: ``cgtp-shards stats`` of 1,024
+shards peaked at 2.0 GB against 0.2 GB for 16 (``benchmarks/README.md``, issue 22)."""
 SAMPLE_ID_COLUMN = "sample_id"
 
 
@@ -87,7 +93,7 @@ class FeatureStore:
         check_schema_version(
             {META_SCHEMA_VERSION: str(self.manifest.schema_version).encode()}, self.root.location(MANIFEST_NAME)
         )
-        self._files: dict[int, pq.ParquetFile] = {}
+        self._files: OrderedDict[int, pq.ParquetFile] = OrderedDict()  # the last MAX_OPEN_SHARDS opened
         self._row_groups: list[RowGroupRef] | None = None
 
     @classmethod
@@ -122,7 +128,10 @@ class FeatureStore:
         return self.root.location(entry.path)
 
     def _file(self, shard: int) -> pq.ParquetFile:
-        if shard not in self._files:
+        """The open shard ``shard`` (checked once per opening); at most :data:`MAX_OPEN_SHARDS` stay open."""
+        if shard in self._files:
+            self._files.move_to_end(shard)
+        else:
             path = self.shard_path(shard)
             try:
                 pf = self.root.parquet_file(self.shards[shard].path)
@@ -138,6 +147,8 @@ class FeatureStore:
                     f"{path}: dims {dims_raw.decode()} differ from the manifest's {self.dims.to_json()}"
                 )
             self._files[shard] = pf
+            while len(self._files) > MAX_OPEN_SHARDS:
+                self._files.popitem(last=False)
         return self._files[shard]
 
     def row_groups(self) -> list[RowGroupRef]:

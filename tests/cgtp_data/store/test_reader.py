@@ -46,6 +46,21 @@ def test_lists_shards_and_streams_row_groups(store_dir: Path) -> None:
 
 
 @pytest.mark.unit
+def test_keeps_a_few_shards_open_and_reopens_the_others(store_dir: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """A reader of a many-shard store must not hold every shard open (each holds what it read: memory that grew
+    with the store); a shard closed on the way is opened again, with the same rows."""
+    import cgtp_data.store.reader as reader_module
+
+    monkeypatch.setattr(reader_module, "MAX_OPEN_SHARDS", 1)
+    store = FeatureStore(store_dir)
+    first = [sid for b in store.iter_batches(columns=["sample_id"]) for sid in b.column(0).to_pylist()]
+    assert len(store._files) == 1  # of 3 shards
+    again = [sid for b in store.iter_batches(columns=["sample_id"]) for sid in b.column(0).to_pylist()]
+    assert first == again == store.sample_ids() and len(first) == N - 1
+    assert store.read_index(0)["sample_id"][0] == first[0] and len(store._files) == 1
+
+
+@pytest.mark.unit
 def test_read_by_index_and_id(store_dir: Path) -> None:
     store = FeatureStore(store_dir)
     ids = store.sample_ids()
