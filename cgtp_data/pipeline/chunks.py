@@ -13,6 +13,7 @@ import logging
 import math
 import os
 import resource
+import sys
 import threading
 import time
 import traceback
@@ -260,7 +261,22 @@ def _default_featurize() -> Featurize:
 
 
 def _peak_rss_bytes() -> int:
-    return int(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss) * 1024  # Linux reports KiB
+    """This process's own peak resident set: ``VmHWM`` of ``/proc/self/status`` where there is one.
+
+    Not ``getrusage``'s ``ru_maxrss`` on Linux: it survives ``exec``, so a worker spawned by a driver of 280 MiB
+    (loky forks, then execs) reported 280 MiB whatever it used itself; a full-size run's "peak RSS per worker"
+    then grew with the driver's source list (279 MiB at 205,942 scenes against a real 208). Elsewhere (macOS) it
+    is ``ru_maxrss``, in bytes there.
+    """
+    try:
+        with open("/proc/self/status", "rb") as fh:
+            for line in fh:
+                if line.startswith(b"VmHWM:"):
+                    return int(line.split()[1]) * 1024  # kB
+    except OSError:
+        pass
+    peak = int(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)
+    return peak if sys.platform == "darwin" else peak * 1024  # Linux and the BSDs report KiB
 
 
 def _remove_orphans(root: StoreRoot, journal: Journal, split: str) -> None:

@@ -275,3 +275,24 @@ def test_fewer_gc_passes_raises_thresholds_and_restores_them() -> None:
         assert gc.get_threshold() == (700, 80, 10)
     finally:
         gc.set_threshold(*old)
+
+
+_SPAWNER = """
+import subprocess, sys
+big = bytearray(500 << 20)
+big[::4096] = b"\\1" * len(big[::4096])  # resident
+child = "from cgtp_data.pipeline.chunks import _peak_rss_bytes; print(_peak_rss_bytes())"
+print(subprocess.run([sys.executable, "-c", child], capture_output=True, text=True, check=True).stdout)
+"""
+
+
+@pytest.mark.integration
+@pytest.mark.skipif(not Path("/proc/self/status").exists(), reason="Linux: ru_maxrss survives exec there")
+def test_a_worker_reports_its_own_peak_memory_not_that_of_the_process_that_spawned_it() -> None:
+    """A process started (fork and exec, as loky starts workers) by one holding 500 MiB reports its own peak."""
+    import subprocess
+    import sys
+
+    out = subprocess.run([sys.executable, "-c", _SPAWNER], capture_output=True, text=True, check=True, timeout=120)
+    peak_mib = int(out.stdout.strip()) / 2**20
+    assert 10 < peak_mib < 400, peak_mib
