@@ -17,7 +17,7 @@ from cgtp_data.errors import ConfigError
 from cgtp_data.scene import DatasetName, Scene
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, slots=True)  # 205,942 of them in a driver: no __dict__ each
 class SceneSource:
     """Where one scene lives.
 

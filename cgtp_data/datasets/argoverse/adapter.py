@@ -15,6 +15,7 @@ file has ``t_obs`` (up to ``t_obs + t_fut``) and is padded to the full grid with
 from __future__ import annotations
 
 import logging
+import os
 from collections.abc import Mapping
 from pathlib import Path
 from typing import ClassVar
@@ -37,6 +38,32 @@ from cgtp_data.types import NDArrayBool, NDArrayF64
 log = logging.getLogger(__name__)
 
 TEST_SPLIT = "test"
+
+
+def _csv_files(top: str, rel_top: str) -> list[tuple[str, bool]]:
+    """(path relative to the raw root, is a symlink) of every entry named ``*.csv`` under ``top``, recursively.
+
+    What ``Path.rglob("*.csv")`` lists (any entry whose name matches, folders entered unless they are symlinks),
+    from ``os.scandir`` on strings: a tenth of the CPU and none of the per-file ``Path`` objects (205,942 files:
+    12.9 CPU-s and 192 MiB with ``rglob`` and ``relative_to``). ``rel_top`` is ``top`` relative to the root
+    (``"."`` for the root itself).
+    """
+    out: list[tuple[str, bool]] = []
+    pending = [(top, "" if rel_top == "." else rel_top + "/")]
+    while pending:
+        folder, prefix = pending.pop()
+        with os.scandir(folder) as entries:
+            for entry in entries:
+                name = entry.name
+                try:
+                    is_link = entry.is_symlink()
+                    if not is_link and entry.is_dir():
+                        pending.append((entry.path, prefix + name + "/"))
+                except OSError:
+                    is_link = False
+                if name.endswith(".csv"):
+                    out.append((prefix + name, is_link))
+    return out
 
 
 class ArgoverseAdapter(DatasetAdapter):
@@ -73,23 +100,22 @@ class ArgoverseAdapter(DatasetAdapter):
         data_dir = self.data_dir
         if not data_dir.is_dir():
             raise RawDataError(f"{data_dir}: no such folder of Argoverse 1 sequence CSVs (check --raw-dir)")
-        found = sorted((p.relative_to(root).as_posix(), p) for p in data_dir.rglob("*.csv"))
-        seen: dict[str, Path] = {}
-        for _, path in found:
-            if path.stem in seen:
+        found = sorted(_csv_files(str(data_dir), data_dir.relative_to(root).as_posix()))
+        seen: dict[str, str] = {}
+        for rel, _ in found:
+            stem = os.path.splitext(rel.rsplit("/", 1)[-1])[0]
+            if stem in seen:
                 raise ConfigError(
-                    f"{path} and {seen[path.stem]} have the same sequence id {path.stem!r}:"
+                    f"{root / rel} and {root / seen[stem]} have the same sequence id {stem!r}:"
                     " point --raw-dir at one split (e.g. train/) so that scene ids are unique"
                 )
-            seen[path.stem] = path
+            seen[stem] = rel
         if not found:
             log.warning("no *.csv files under %s", data_dir)
-        # rglob does not descend into symlinked folders, so below the resolved root only a file itself can be
-        # a link: one lstat per file instead of resolving every path component (a tenth of a 200k-file listing).
+        # Symlinked folders are not entered, so below the resolved root only a file itself can be a link.
         real_root = root.resolve()
-        return [
-            SceneSource(path=p.resolve() if p.is_symlink() else real_root / rel, relative=rel) for rel, p in found
-        ]
+        return [SceneSource(path=(root / rel).resolve() if link else real_root / rel, relative=rel)
+                for rel, link in found]
 
     # ----------------------------------------------------------------------------- scenes
     def load_scene(self, source: SceneSource) -> Scene:

@@ -68,6 +68,28 @@ def test_list_sources_paths_are_resolved_like_path_resolve(tmp_path: Path) -> No
 
 
 @pytest.mark.unit
+def test_list_sources_lists_what_rglob_lists(tmp_path: Path) -> None:
+    """The scandir listing against ``Path.rglob("*.csv")`` on an odd tree: nested folders, a folder named
+    ``x.csv``, a dotfile, an upper-case suffix, a broken link, a linked folder (not entered), other files."""
+    from cgtp_data.datasets.argoverse.adapter import _csv_files
+
+    for rel in ("a/1.csv", "a/b/c/2.csv", "a/.3.csv", "a/4.CSV", "a/5.csv.txt", "6.csv", "d.csv/7.csv"):
+        (tmp_path / rel).parent.mkdir(parents=True, exist_ok=True)
+        (tmp_path / rel).write_text("x")
+    (tmp_path / "a" / "broken.csv").symlink_to(tmp_path / "nowhere.csv")
+    (tmp_path / "outside").mkdir()
+    (tmp_path / "outside" / "8.csv").write_text("x")
+    (tmp_path / "a" / "linked").symlink_to(tmp_path / "outside", target_is_directory=True)
+    (tmp_path / "a" / "9.csv").symlink_to(tmp_path / "outside" / "8.csv")
+    for top in (tmp_path, tmp_path / "a"):
+        rel_top = top.relative_to(tmp_path).as_posix()
+        expected = sorted((p.relative_to(tmp_path).as_posix(), p.is_symlink()) for p in top.rglob("*.csv"))
+        assert sorted(_csv_files(str(top), rel_top)) == expected
+        assert ("a/broken.csv", True) in expected and ("a/9.csv", True) in expected
+        assert ("d.csv", False) in expected or top != tmp_path
+
+
+@pytest.mark.unit
 def test_list_sources_refuses_duplicate_ids_and_missing_folder(tmp_path: Path) -> None:
     with pytest.raises(RawDataError, match="no such folder"):
         ArgoverseAdapter(_options(tmp_path / "absent")).list_sources()
