@@ -92,6 +92,15 @@ def string_array(values: Sequence[str | None]) -> pa.Array:
         SchemaMismatchError: an entry that is neither a str nor None.
     """
     n = len(values)
+    if n and set(map(type, values)) == {str}:
+        joined = "".join(values)  # type: ignore[arg-type]  # every entry is a str
+        if joined.isascii():  # one byte per character: the lengths are the strings' own
+            offsets = np.zeros(n + 1, dtype=np.int64)
+            np.cumsum(np.fromiter(map(len, values), dtype=np.int64, count=n), out=offsets[1:])  # type: ignore[arg-type]
+            if offsets[-1] > np.iinfo(np.int32).max:
+                raise SchemaMismatchError("more than 2 GiB of string data in one batch")
+            data = pa.py_buffer(joined.encode("ascii"))
+            return pa.Array.from_buffers(pa.string(), n, [None, pa.py_buffer(offsets.astype(np.int32)), data])
     encoded = []
     valid = np.ones(n, dtype=bool)
     for i, v in enumerate(values):

@@ -76,6 +76,15 @@ def test_strings_with_unicode_and_nulls() -> None:
         string_array(["a", 3])  # type: ignore[list-item]
 
 
+def test_ascii_strings_take_the_joined_path_and_equal_pa_array() -> None:
+    values = ["", "AV", "x" * 300, "00000000-0000-0000-0000-000000044142", "a"]
+    got = string_array(values)
+    assert got.equals(pa.array(values, type=pa.string())) and got.null_count == 0
+    assert string_array(["ab", "c"]).to_pylist() == ["ab", "c"]  # offsets of unequal lengths
+    with pytest.raises(SchemaMismatchError, match="string expected"):
+        string_array(["a", b"b"])  # type: ignore[list-item]
+
+
 def test_dictionary_in_first_appearance_order() -> None:
     values = ["val", "train", "val", "test", "train"]
     arrow_type = pa.dictionary(pa.int32(), pa.string())
