@@ -26,13 +26,16 @@ For each setting it prints the best epoch of ``--epochs``:
 from __future__ import annotations
 
 import argparse
+import os
 import resource
 import statistics
 import sys
 import tempfile
+import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
@@ -50,11 +53,65 @@ class Result:
     main_ms_per_batch: float  # main-process CPU per batch after the first batch
     main_core_share: float  # that CPU time / wall time
     worker_ms_per_batch: float  # CPU of the worker processes per batch, whole epoch (0 in-process)
+    main_peak_mib: float  # peak resident memory of this process so far (VmHWM)
+    worker_peak_mib: float  # largest peak resident memory of a worker process (0 in-process)
 
 
 def _cpu_s(who: int = resource.RUSAGE_SELF) -> float:
     r = resource.getrusage(who)
     return r.ru_utime + r.ru_stime
+
+
+class WorkerMemory:
+    """Peak resident memory of this process's child processes (the DataLoader workers), sampled every 0.1 s from
+    their ``VmHWM`` (Linux ``/proc``; nothing elsewhere). Use as a context manager around the epochs."""
+
+    def __init__(self) -> None:
+        self.peak_kib: dict[int, int] = {}
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+
+    def _sample(self) -> None:
+        me = os.getpid()
+        try:
+            children = Path(f"/proc/{me}/task/{me}/children").read_text().split()
+        except OSError:
+            return
+        for pid in map(int, children):
+            try:
+                for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+                    if line.startswith("VmHWM:"):
+                        self.peak_kib[pid] = max(self.peak_kib.get(pid, 0), int(line.split()[1]))
+            except OSError:
+                continue  # it exited meanwhile
+
+    def _run(self) -> None:
+        while not self._stop.wait(0.1):
+            self._sample()
+
+    def __enter__(self) -> WorkerMemory:
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self._sample()
+        self._stop.set()
+        self._thread.join()
+
+    @property
+    def max_mib(self) -> float:
+        return max(self.peak_kib.values(), default=0) / 1024
+
+
+def _own_peak_mib() -> float:
+    """This process's peak resident memory so far (``VmHWM``; ``ru_maxrss`` where there is no ``/proc``)."""
+    try:
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith("VmHWM:"):
+                return int(line.split()[1]) / 1024
+    except OSError:
+        pass
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 
 
 def measure(store: Path, batch_size: int, workers: int, epochs: int, slots: bool,
@@ -64,32 +121,39 @@ def measure(store: Path, batch_size: int, workers: int, epochs: int, slots: bool
     runs: list[Result] = []
     kept = make_loader(ds, num_workers=workers, shared_slots=slots, persistent_workers=workers > 0) \
         if persistent else None
-    for epoch in range(epochs):
-        ds.set_epoch(epoch)
-        loader = kept if kept is not None else make_loader(ds, num_workers=workers, shared_slots=slots)
-        start, w0 = time.perf_counter(), _cpu_s(resource.RUSAGE_CHILDREN)
-        it = iter(loader)
-        first = next(it)
-        n, batches = len(first), 0
-        del first
-        t1, c1 = time.perf_counter(), _cpu_s()
-        for batch in it:
-            n += len(batch)
-            batches += 1
-        end, c2 = time.perf_counter(), _cpu_s()
-        del it
-        if not persistent:
-            del loader  # its workers exit and are reaped: their CPU time shows in RUSAGE_CHILDREN
-        steady_n = n - batch_size
-        result = Result(n / (end - start), steady_n / max(end - t1, 1e-9), 1000 * (c2 - c1) / max(batches, 1),
-                        (c2 - c1) / max(end - t1, 1e-9),
-                        1000 * (_cpu_s(resource.RUSAGE_CHILDREN) - w0) / (batches + 1))
-        runs.append(result)
+    with WorkerMemory() as memory:
+        for _ in range(epochs):
+            runs.append(_epoch(ds, len(runs), batch_size, workers, slots, persistent, kept))
     # Rates: the best epoch (the machine is shared: the least disturbed one); main-process CPU: the median.
     return Result(max(r.epoch_rate for r in runs), max(r.steady_rate for r in runs),
                   statistics.median(r.main_ms_per_batch for r in runs),
                   statistics.median(r.main_core_share for r in runs),
-                  statistics.median(r.worker_ms_per_batch for r in runs))
+                  statistics.median(r.worker_ms_per_batch for r in runs), _own_peak_mib(), memory.max_mib)
+
+
+def _epoch(ds: StoreDataset, epoch: int, batch_size: int, workers: int, slots: bool, persistent: bool,
+           kept: Any) -> Result:
+    """One timed pass over ``ds``, through ``kept`` (persistent) or a new loader."""
+    ds.set_epoch(epoch)
+    loader = kept if kept is not None else make_loader(ds, num_workers=workers, shared_slots=slots)
+    start, w0 = time.perf_counter(), _cpu_s(resource.RUSAGE_CHILDREN)
+    it = iter(loader)
+    first = next(it)
+    n, batches = len(first), 0
+    del first
+    t1, c1 = time.perf_counter(), _cpu_s()
+    for batch in it:
+        n += len(batch)
+        batches += 1
+    end, c2 = time.perf_counter(), _cpu_s()
+    del it
+    if not persistent:
+        del loader  # its workers exit and are reaped: their CPU time shows in RUSAGE_CHILDREN
+    steady_n = n - batch_size
+    result = Result(n / (end - start), steady_n / max(end - t1, 1e-9), 1000 * (c2 - c1) / max(batches, 1),
+                    (c2 - c1) / max(end - t1, 1e-9),
+                    1000 * (_cpu_s(resource.RUSAGE_CHILDREN) - w0) / (batches + 1), 0.0, 0.0)
+    return result
 
 
 def main() -> None:
@@ -123,7 +187,9 @@ def main() -> None:
             print(f"workers={w}: {r.epoch_rate:,.0f} samples/s per epoch, {r.steady_rate:,.0f} in steady state "
                   f"({r.steady_rate / max(1, w):,.0f} per worker process); main process {r.main_ms_per_batch:.2f} ms "
                   f"CPU per batch, {100 * r.main_core_share:.0f}% of a core"
-                  + (f"; workers {r.worker_ms_per_batch:.2f} ms CPU per batch" if w and not args.persistent else ""))
+                  + (f"; workers {r.worker_ms_per_batch:.2f} ms CPU per batch" if w and not args.persistent else "")
+                  + f"; peak memory: main process {r.main_peak_mib:.0f} MiB (so far)"
+                  + (f", each worker at most {r.worker_peak_mib:.0f} MiB" if w else ""))
 
 
 if __name__ == "__main__":

@@ -466,8 +466,9 @@ def _unlisted_files(store: StoreRoot, manifest: Manifest, report: ValidationRepo
 
 
 def _iter_row_groups(pf: pq.ParquetFile, entry: ShardEntry,
-                     report: ValidationReport) -> Iterator[tuple[int, pa.Table]]:
-    """(first row in the shard, table) of each readable row group; unreadable ones become problems."""
+                     report: ValidationReport) -> Iterator[tuple[int, tuple[int, pa.Table]]]:
+    """(row group index, (first row in the shard, table)) of each readable row group; unreadable ones become
+    problems."""
     first = 0
     for g in range(pf.metadata.num_row_groups):
         n = pf.metadata.row_group(g).num_rows
@@ -480,8 +481,59 @@ def _iter_row_groups(pf: pq.ParquetFile, entry: ShardEntry,
             if table.num_rows != n:
                 report.add("rows", f"row group {g} decodes to {table.num_rows} rows, its footer says {n}",
                            entry.path, first)
-            yield first, table
+            yield g, (first, table)
         first += n
+
+
+class _SeenIds:
+    """Every sample id read so far, as a 64-bit hash with where it was: 16 bytes a row instead of a dict of the
+    ids themselves (about 300 bytes a row, which made ``validate`` of 205,942 samples 60 MB larger than of
+    3,000). Duplicates are found once every shard is read and confirmed on the ids themselves, so a hash
+    collision is never reported; each later occurrence is a problem naming the first, as in reading order.
+    """
+
+    def __init__(self) -> None:
+        self._hashes: list[np.ndarray] = []
+        self._groups: list[tuple[str, int, int]] = []  # (shard path, row group, first row) of each id batch
+
+    def add(self, shard: str, row_group: int, first: int, ids: list[str]) -> None:
+        self._hashes.append(np.fromiter(map(hash, ids), dtype=np.int64, count=len(ids)))
+        self._groups.append((shard, row_group, first))
+
+    def report_duplicates(self, store: StoreRoot, report: ValidationReport) -> None:
+        if not self._hashes:
+            return
+        hashes = np.concatenate(self._hashes)
+        batch = np.repeat(np.arange(len(self._hashes)), [len(h) for h in self._hashes])
+        offset = np.arange(len(hashes)) - np.repeat(np.cumsum([0] + [len(h) for h in self._hashes[:-1]]),
+                                                    [len(h) for h in self._hashes])
+        order = np.argsort(hashes, kind="stable")  # equal hashes stay in reading order
+        sorted_h = hashes[order]
+        repeated = np.flatnonzero(sorted_h[1:] == sorted_h[:-1])
+        if not repeated.size:
+            return
+        candidates = np.unique(np.concatenate([order[repeated], order[repeated + 1]]))  # reading order
+        ids = self._ids_at(store, batch[candidates], offset[candidates])
+        first_at: dict[str, int] = {}
+        for pos, sid in zip(candidates.tolist(), ids, strict=True):
+            prior = first_at.setdefault(sid, pos)
+            if prior != pos:
+                p_shard, _, p_first = self._groups[batch[prior]]
+                shard, _, first = self._groups[batch[pos]]
+                report.add("unique_id", f"sample id also at {p_shard} row {p_first + offset[prior]}", shard,
+                           int(first + offset[pos]), sid)
+
+    def _ids_at(self, store: StoreRoot, batches: np.ndarray, rows: np.ndarray) -> list[str]:
+        """The sample ids at (id batch, row in it), re-read from their row groups (one read per row group)."""
+        tables: dict[int, list[str]] = {}
+        out = []
+        for b, r in zip(batches.tolist(), rows.tolist(), strict=True):
+            if b not in tables:
+                shard, group, _ = self._groups[b]
+                column = store.parquet_file(shard).read_row_group(group, columns=["sample_id"]).column(0)
+                tables[b] = [str(v) for v in column.to_pylist()]
+            out.append(tables[b][r])
+        return out
 
 
 def validate_store(path: Path | str | StoreRoot, checksums: bool = True, content: bool = True,
@@ -523,7 +575,7 @@ def validate_store(path: Path | str | StoreRoot, checksums: bool = True, content
         report.add("manifest", "listed more than once in the manifest", dup)
     _unlisted_files(store, manifest, report)
 
-    seen: dict[str, tuple[str, int]] = {}
+    seen = _SeenIds()
     for entry in sorted(manifest.shards, key=lambda s: s.path):
         pf = _check_entry_file(store, entry, checksums, report)
         if pf is None:
@@ -533,20 +585,15 @@ def validate_store(path: Path | str | StoreRoot, checksums: bool = True, content
             continue
         if not content:
             continue
-        for first, table in _iter_row_groups(pf, entry, report):
+        for group, (first, table) in _iter_row_groups(pf, entry, report):
             arrays = decode_batch(table)
             _check_rows(arrays, manifest.dims, entry.path, first, report)
-            for r, sid in enumerate(arrays["sample_id"].tolist()):
-                prior = seen.get(sid)
-                if prior is None:
-                    seen[sid] = (entry.path, first + r)
-                else:
-                    report.add("unique_id", f"sample id also at {prior[0]} row {prior[1]}", entry.path,
-                               first + r, sid)
+            seen.add(entry.path, group, first, arrays["sample_id"].tolist())
             report.row_groups_checked += 1
             report.rows_checked += table.num_rows
             if on_row_group is not None:
                 on_row_group(table.num_rows)
+    seen.report_duplicates(store, report)
     if not manifest.shards:
         report.add("rows", f"the store holds no samples ({manifest.num_errors} source(s) failed: cgtp-shards errors"
                    f" {store}); nothing can be trained or evaluated on it")

@@ -193,6 +193,24 @@ def test_duplicate_sample_ids_are_reported_at_the_second_row(tmp_path: Path) -> 
 
 
 @pytest.mark.unit
+def test_unique_ids_are_checked_on_the_ids_when_hashes_collide(tmp_path: Path,
+                                                                monkeypatch: pytest.MonkeyPatch) -> None:
+    """Ids are kept as 64-bit hashes; with every hash equal, only the true duplicates are reported, each later
+    occurrence naming the first."""
+    import cgtp_data.store.validate as validate_module
+
+    monkeypatch.setattr(validate_module, "hash", lambda _: 7, raising=False)
+    rows = samples()
+    rows += [rows[2], rows[0], rows[2]]
+    report = validate_store(_write_store(tmp_path / "s", rows))
+    n = len(rows)
+    assert [(p.check, p.row, p.sample_id) for p in report.problems] == [
+        ("unique_id", n - 3, rows[2].sample_id), ("unique_id", n - 2, rows[0].sample_id),
+        ("unique_id", n - 1, rows[2].sample_id)]
+    assert report.problems[0].message.endswith("row 2") and report.problems[1].message.endswith("row 0")
+
+
+@pytest.mark.unit
 def test_target_pointing_to_an_invalid_candidate_is_a_label_problem(tmp_path: Path) -> None:
     rows = samples()
     dead = next(i for i, s in enumerate(rows) if s.scene_id == "deadend")
