@@ -31,6 +31,14 @@ Stages (each is skipped when its output is already complete, so a killed run res
    of CGTP and TNT); with ``--write-docs``, between the ``results-table`` markers of ``benchmarks/README.md`` and
    ``docs/results.md``, and ``docs/results_learning_curve.png``.
 
+Every run that finished and was evaluated is also **recorded in the repository**
+(``benchmarks/results_runs/<run>/``: its identity, ``train_done.json``, ``metrics.csv`` and the test evaluation,
+a few kB, no checkpoint), and a later invocation on a fresh machine restores the records whose identity it
+matches before it trains anything. A session's machine and its workdir do not outlive the session, so this is how
+a table that needs more CPU-hours than one session has grows across sessions: each finishes some runs and commits
+their records; a run still training when its session ends starts again from nothing in the next. Records of
+another code, data or CPU stay in the folder and are left out, as in the workdir.
+
 The test split is never used to choose anything: no hyper-parameter here was set by looking at it.
 """
 
@@ -42,6 +50,7 @@ import json
 import os
 import subprocess
 import sys
+import threading
 import time
 from collections.abc import Sequence
 from concurrent.futures import ThreadPoolExecutor
@@ -220,6 +229,71 @@ def _read_json(path: Path) -> dict[str, Any] | None:
     return json.loads(path.read_text()) if path.exists() else None
 
 
+# ============================================================================ records of finished runs
+RECORD_DIR: Final = REPO / "benchmarks" / "results_runs"
+RECORD_FILES: Final = ("run_identity.json", "train_done.json", "metrics.csv")
+"""What a record keeps of a finished run (besides its test evaluation ``eval.json``): enough for the table, the
+learning curve and the variant choice, nothing to resume from."""
+
+
+def _copy_atomic(src: Path, dst: Path) -> None:
+    dst.parent.mkdir(parents=True, exist_ok=True)
+    tmp = dst.with_name(dst.name + ".tmp")
+    tmp.write_bytes(src.read_bytes())
+    os.replace(tmp, dst)
+
+
+def record_run(work: Path, run: Run, record_dir: Path) -> bool:
+    """Copy a finished, evaluated run's small files into ``record_dir/<run>/``; False (nothing written) if the run
+    has not finished or its evaluation is not of this very training."""
+    out = work / "runs" / run.name
+    done = _read_json(out / "train_done.json")
+    evaluation = _read_json(work / "eval" / f"{run.name}.json")
+    if done is None or evaluation is None or evaluation.get("identity") != done["identity"]:
+        return False
+    if any(not (out / name).exists() for name in RECORD_FILES):
+        return False
+    target = record_dir / run.name
+    # train_done.json last: a record is complete once it is there (a half-copied one is not restored)
+    (target / "train_done.json").unlink(missing_ok=True)
+    _copy_atomic(work / "eval" / f"{run.name}.json", target / "eval.json")
+    for name in (*(n for n in RECORD_FILES if n != "train_done.json"), "train_done.json"):
+        _copy_atomic(out / name, target / name)
+    _log(f"recorded {run.name} in {target}")
+    return True
+
+
+def restore_records(work: Path, stores: dict[str, Path], runs: Sequence[Run], budget_min: float,
+                    record_dir: Path) -> list[str]:
+    """Put into ``work`` each recorded run of ``runs`` whose identity is this invocation's (same budget, code,
+    data, CPU and precision) and which ``work`` does not hold finished: a partial run of the same name there is
+    moved aside. Returns the names restored."""
+    restored = []
+    for run in runs:
+        source = record_dir / run.name
+        record = _read_json(source / "train_done.json")
+        if record is None or not (source / "eval.json").exists():
+            continue
+        if record["identity"] != run_identity(run, budget_min, stores):
+            _log(f"record {run.name} left out: made for {record['identity']}")
+            continue
+        out = work / "runs" / run.name
+        done = _read_json(out / "train_done.json")
+        if done is not None and done["identity"] == record["identity"]:
+            continue
+        if out.exists():
+            aside = out.with_name(f"{out.name}.before-record-{int(time.time())}")
+            out.rename(aside)
+            _log(f"moved {out} aside to {aside}: the repository records this run finished")
+        for name in (*(n for n in RECORD_FILES if n != "train_done.json"), "train_done.json"):
+            _copy_atomic(source / name, out / name)
+        _copy_atomic(source / "eval.json", work / "eval" / f"{run.name}.json")
+        restored.append(run.name)
+    if restored:
+        _log(f"restored {len(restored)} finished run(s) from {record_dir}: {', '.join(restored)}")
+    return restored
+
+
 # ============================================================================ 3: training
 def _train_one(run: Run, work: Path, stores: dict[str, Path], budget_min: float, restart_stale: bool) -> None:
     """Train ``run`` to ``budget_min`` CPU-minutes; a run trained to a smaller budget by the same code on this
@@ -261,10 +335,21 @@ def _train_one(run: Run, work: Path, stores: dict[str, Path], budget_min: float,
 
 
 def train_all(work: Path, stores: dict[str, Path], budget_min: float, parallel: int, runs: Sequence[Run],
-              restart_stale: bool = False) -> None:
+              restart_stale: bool = False, record_dir: Path | None = None) -> None:
+    """Train ``runs``, ``parallel`` at a time; each run that finishes is evaluated at once and, with
+    ``record_dir``, recorded there (so a session that ends mid-table keeps every run it finished)."""
     (work / "runs").mkdir(parents=True, exist_ok=True)
+    eval_lock = threading.Lock()  # one evaluation at a time: each uses every core
+
+    def train_evaluate_record(run: Run) -> None:
+        _train_one(run, work, stores, budget_min, restart_stale)
+        with eval_lock:
+            evaluate_all(work, stores, [run], baseline=False)
+            if record_dir is not None:
+                record_run(work, run, record_dir)
+
     with ThreadPoolExecutor(max_workers=parallel) as pool:
-        for f in [pool.submit(_train_one, r, work, stores, budget_min, restart_stale) for r in runs]:
+        for f in [pool.submit(train_evaluate_record, r) for r in runs]:
             f.result()
 
 
@@ -362,7 +447,9 @@ def _metrics_of(arrays: dict[str, np.ndarray], sample_ids: list[str], labels: An
     return out
 
 
-def evaluate_all(work: Path, stores: dict[str, Path], runs: Sequence[Run]) -> None:
+def evaluate_all(work: Path, stores: dict[str, Path], runs: Sequence[Run], baseline: bool = True) -> None:
+    """Evaluate each finished run of ``runs`` (and, with ``baseline``, constant velocity) on the test store, unless
+    ``WORKDIR/eval/<run>.json`` already holds the evaluation of its latest training."""
     import torch
 
     from cgtp_model.baselines.constant_velocity import ConstantVelocity
@@ -379,7 +466,8 @@ def evaluate_all(work: Path, stores: dict[str, Path], runs: Sequence[Run]) -> No
     (work / "eval").mkdir(exist_ok=True)
     jobs: list[tuple[str, str, Path | None]] = [(r.name, r.row, work / "runs" / r.name / "checkpoints" / "best.pt")
                                                  for r in runs]
-    jobs.append(("constant-velocity", "constant velocity", None))
+    if baseline:
+        jobs.append(("constant-velocity", "constant velocity", None))
     device = torch.device("cpu")
     for name, row, ckpt in jobs:
         out = work / "eval" / f"{name}.json"
@@ -616,6 +704,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--stage", choices=("all", "data", "train", "eval", "table"), default="all")
     p.add_argument("--restart-stale", action="store_true",
                    help="move aside and restart runs made by other code or on another machine (default: skip them)")
+    p.add_argument("--record-dir", type=Path, default=RECORD_DIR,
+                   help="where finished runs are recorded and restored from (default: benchmarks/results_runs of "
+                        "this checkout)")
+    p.add_argument("--no-record", action="store_true", help="neither restore nor write records")
     p.add_argument("--write-docs", action="store_true", help="put the table into benchmarks/README.md and "
                                                              "docs/results.md, the learning curves into docs/")
     args = p.parse_args(argv)
@@ -623,13 +715,17 @@ def main(argv: list[str] | None = None) -> int:
     work.mkdir(parents=True, exist_ok=True)
     runs = training_order([r for r in (*RUNS, *available_variants()) if args.only is None or r.name in args.only])
     stores = build_data(work, args.train_scenes, args.eval_scenes, args.jobs)
+    record_dir = None if args.no_record else args.record_dir.resolve()
+    if record_dir is not None:
+        restore_records(work, stores, [*runs, *(r for v in runs if v in VARIANTS for r in seeds_of(v, VARIANT_SEEDS))],
+                        args.budget_minutes, record_dir)
     if args.stage in ("all", "train"):
-        train_all(work, stores, args.budget_minutes, args.parallel, runs, args.restart_stale)
+        train_all(work, stores, args.budget_minutes, args.parallel, runs, args.restart_stale, record_dir)
     best = best_cgtp_variant(work, [r for r in runs if r in VARIANTS])
     if best is not None:
         extra = [r for r in seeds_of(best, VARIANT_SEEDS) if args.only is None or r.name in args.only]
         if args.stage in ("all", "train"):
-            train_all(work, stores, args.budget_minutes, args.parallel, extra, args.restart_stale)
+            train_all(work, stores, args.budget_minutes, args.parallel, extra, args.restart_stale, record_dir)
         runs += extra
     if args.stage in ("all", "eval"):
         evaluate_all(work, stores, runs)

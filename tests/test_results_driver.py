@@ -38,3 +38,45 @@ def test_seed_zero_of_the_compared_methods_trains_first() -> None:
     assert set(names[2:4]) == {v.name for v in rt.VARIANTS}
     assert names[4:8] == ["CGTP-s1", "CGTP-s2", "TNT-s1", "TNT-s2"]
     assert sorted(names) == sorted(r.name for r in (*rt.RUNS, *rt.VARIANTS))
+
+
+def _finished_run(work: Path, name: str, identity: dict[str, object], eval_identity: dict[str, object]) -> None:
+    import json
+
+    out = work / "runs" / name
+    out.mkdir(parents=True)
+    (out / "run_identity.json").write_text(json.dumps(identity))
+    (out / "metrics.csv").write_text("epoch,budget_used_s,val_MR6\n0,1800.0,0.4\n")
+    (out / "train_done.json").write_text(json.dumps({"run": name, "identity": identity}))
+    (work / "eval").mkdir(parents=True, exist_ok=True)
+    (work / "eval" / f"{name}.json").write_text(json.dumps({"run": name, "identity": eval_identity}))
+
+
+@pytest.mark.unit
+def test_a_finished_run_is_recorded_and_restored_on_a_fresh_workdir_only_for_its_identity(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    import json
+
+    rt = _driver()
+    run = next(r for r in rt.RUNS if r.name == "TNT-s1")
+    ours = {"budget_min": 30.0, "code": "c0de", "data": "da7a", "cpu": "X", "precision": "float32"}
+    records = tmp_path / "records"
+    _finished_run(tmp_path / "a", run.name, ours, eval_identity={**ours, "budget_min": 20.0})
+    assert not rt.record_run(tmp_path / "a", run, records)  # its evaluation is of an older training
+    (tmp_path / "a" / "eval" / f"{run.name}.json").write_text(json.dumps({"run": run.name, "identity": ours}))
+    assert rt.record_run(tmp_path / "a", run, records)
+    assert sorted(p.name for p in (records / run.name).iterdir()) == [
+        "eval.json", "metrics.csv", "run_identity.json", "train_done.json"]
+
+    fresh = tmp_path / "b"
+    (fresh / "runs" / run.name / "checkpoints").mkdir(parents=True)  # a partial run the record supersedes
+    monkeypatch.setattr(rt, "run_identity", lambda r, budget, stores: {**ours, "code": "other"})
+    assert rt.restore_records(fresh, {}, [run], 30.0, records) == []
+    assert not (fresh / "runs" / run.name / "train_done.json").exists()
+    monkeypatch.setattr(rt, "run_identity", lambda r, budget, stores: dict(ours))
+    assert rt.restore_records(fresh, {}, [run], 30.0, records) == [run.name]
+    assert json.loads((fresh / "runs" / run.name / "train_done.json").read_text())["identity"] == ours
+    assert json.loads((fresh / "eval" / f"{run.name}.json").read_text())["identity"] == ours
+    assert [p.name for p in (fresh / "runs").iterdir() if "before-record" in p.name]
+    assert rt._validation_value(fresh, run) == 0.4
+    assert rt.restore_records(fresh, {}, [run], 30.0, records) == []  # already there

@@ -445,7 +445,9 @@ def pair_lane_relation(
                                ("goal_xy_a", "goal_valid_a", "goal_lane_segment_id_a"))
     lanes_b = _candidate_paths(goal_xy_b, goal_valid_b, goal_lane_segment_id_b, n, goals_per_lane,
                                ("goal_xy_b", "goal_valid_b", "goal_lane_segment_id_b"))
-    xy, ok, seg = (np.concatenate([x, y], axis=1) for x, y in zip(lanes_a, lanes_b, strict=True))
+    xy = np.concatenate([lanes_a[0], lanes_b[0]], axis=1)
+    ok = np.concatenate([lanes_a[1], lanes_b[1]], axis=1)
+    seg = np.concatenate([lanes_a[2], lanes_b[2]], axis=1)
     pool = (xy, ok, seg)
     segs_a = _endpoint_segments(ea, lanes_a, pool, max_distance_m)
     segs_b = _endpoint_segments(eb, lanes_b, pool, max_distance_m)
