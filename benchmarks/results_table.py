@@ -236,11 +236,27 @@ RECORD_FILES: Final = ("run_identity.json", "train_done.json", "metrics.csv")
 learning curve and the variant choice, nothing to resume from."""
 
 
-def _copy_atomic(src: Path, dst: Path) -> None:
+def _write_atomic(dst: Path, data: bytes) -> None:
     dst.parent.mkdir(parents=True, exist_ok=True)
     tmp = dst.with_name(dst.name + ".tmp")
-    tmp.write_bytes(src.read_bytes())
+    tmp.write_bytes(data)
     os.replace(tmp, dst)
+
+
+def _copy_atomic(src: Path, dst: Path) -> None:
+    _write_atomic(dst, src.read_bytes())
+
+
+def _portable_evaluation(evaluation: dict[str, Any], work: Path) -> bytes:
+    """A run's evaluation as a record keeps it: the checkpoint's path relative to the workdir (a machine's absolute
+    path means nothing on the next one, and does not belong in the repository)."""
+    ckpt = evaluation.get("checkpoint")
+    if ckpt is not None and Path(ckpt).is_absolute():
+        try:
+            ckpt = str(Path(ckpt).relative_to(work))
+        except ValueError:
+            ckpt = Path(ckpt).name
+    return json.dumps({**evaluation, "checkpoint": ckpt}, indent=1, default=float).encode()
 
 
 def record_run(work: Path, run: Run, record_dir: Path) -> bool:
@@ -256,7 +272,7 @@ def record_run(work: Path, run: Run, record_dir: Path) -> bool:
     target = record_dir / run.name
     # train_done.json last: a record is complete once it is there (a half-copied one is not restored)
     (target / "train_done.json").unlink(missing_ok=True)
-    _copy_atomic(work / "eval" / f"{run.name}.json", target / "eval.json")
+    _write_atomic(target / "eval.json", _portable_evaluation(evaluation, work))
     for name in (*(n for n in RECORD_FILES if n != "train_done.json"), "train_done.json"):
         _copy_atomic(out / name, target / name)
     _log(f"recorded {run.name} in {target}")

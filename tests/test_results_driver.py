@@ -63,10 +63,15 @@ def test_a_finished_run_is_recorded_and_restored_on_a_fresh_workdir_only_for_its
     records = tmp_path / "records"
     _finished_run(tmp_path / "a", run.name, ours, eval_identity={**ours, "budget_min": 20.0})
     assert not rt.record_run(tmp_path / "a", run, records)  # its evaluation is of an older training
-    (tmp_path / "a" / "eval" / f"{run.name}.json").write_text(json.dumps({"run": run.name, "identity": ours}))
+    best = tmp_path / "a" / "runs" / run.name / "checkpoints" / "best.pt"
+    (tmp_path / "a" / "eval" / f"{run.name}.json").write_text(
+        json.dumps({"run": run.name, "identity": ours, "checkpoint": str(best)}))
     assert rt.record_run(tmp_path / "a", run, records)
     assert sorted(p.name for p in (records / run.name).iterdir()) == [
         "eval.json", "metrics.csv", "run_identity.json", "train_done.json"]
+    # no absolute path of this machine in the record (it is committed, and read on other machines)
+    assert json.loads((records / run.name / "eval.json").read_text())["checkpoint"] == (
+        f"runs/{run.name}/checkpoints/best.pt")
 
     fresh = tmp_path / "b"
     (fresh / "runs" / run.name / "checkpoints").mkdir(parents=True)  # a partial run the record supersedes
