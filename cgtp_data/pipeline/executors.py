@@ -99,6 +99,16 @@ class JoblibExecutor:
         yield from parallel(delayed(call)(item) for item in items)
 
 
+LOCAL_WORKER_CONFIG: Final = {"distributed.worker.profile.enabled": False}
+"""Dask settings of the workers of the LocalCluster ``DaskExecutor`` starts (a user's own cluster keeps its own).
+
+The worker's statistical profiler samples every thread's stack every 10 ms (it feeds the dashboard, which a
+LocalCluster here does not serve); on chunk tasks that hold the GIL for seconds it cost 20-30 % of the worker's
+CPU (24,000 Argoverse 1 scenes, -j 2, alternating runs at one machine speed: 64.3 user CPU-s with it, 50.2
+without; ``benchmarks/README.md``, issue 22).
+"""
+
+
 class DaskExecutor:
     """Chunk tasks as futures on a Dask cluster (``distributed``): an existing one, or a LocalCluster.
 
@@ -146,9 +156,13 @@ class DaskExecutor:
             raise ConfigError("--executor dask needs dask.distributed: pip install 'cgtp[dask]' "
                               "(or pip install distributed)") from exc
         if self.scheduler is None:
-            self._cluster = LocalCluster(n_workers=self.n_workers, threads_per_worker=1, processes=True,
-                                         host="127.0.0.1", scheduler_port=0, dashboard_address=None,
-                                         silence_logs=logging.WARNING)
+            import dask
+
+            # the nannies copy the dask settings in force when they are made into their workers
+            with dask.config.set(LOCAL_WORKER_CONFIG):
+                self._cluster = LocalCluster(n_workers=self.n_workers, threads_per_worker=1, processes=True,
+                                             host="127.0.0.1", scheduler_port=0, dashboard_address=None,
+                                             silence_logs=logging.WARNING)
             self._client = Client(self._cluster)
         elif os.path.isfile(self.scheduler):
             self._client = Client(scheduler_file=self.scheduler)

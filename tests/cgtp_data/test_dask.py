@@ -212,3 +212,20 @@ def _journals(out: Path) -> list:  # type: ignore[type-arg]
         return read_journals(out)
     except (FileNotFoundError, OSError):
         return []
+
+
+def _profiler_enabled() -> bool:
+    import dask
+
+    return bool(dask.config.get("distributed.worker.profile.enabled"))
+
+
+def test_local_cluster_workers_run_without_the_statistical_profiler() -> None:
+    # the profiler's 10 ms stack sampling cost a fifth of a worker's CPU on GIL-bound chunk tasks
+    executor = DaskExecutor(n_workers=1)
+    try:
+        client = executor._connect()
+        assert list(client.run(_profiler_enabled).values()) == [False]
+    finally:
+        executor.close()
+    assert _profiler_enabled()  # the driver's own dask settings are left as they were
