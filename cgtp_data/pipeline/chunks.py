@@ -432,6 +432,30 @@ def fewer_gc_passes() -> Iterator[None]:
         gc.set_threshold(*old)
 
 
+@contextlib.contextmanager
+def system_arrow_pool() -> Iterator[None]:
+    """Let Arrow allocate from the C library's ``malloc`` for the duration of the block (unless the user chose a
+    pool with ``ARROW_DEFAULT_MEMORY_POOL``); the previous default pool is restored after.
+
+    pyarrow's default on Linux, mimalloc, keeps what the Parquet write of each row group frees (a 256-row group is
+    14 MiB of Arrow data and 30-40 MiB of encoder and zstd buffers) in its own segments, so a worker's peak grew
+    with the number of row groups it wrote: 233 against 188 MiB of ``VmHWM`` for 6,000 Argoverse 1 scenes at
+    -j 1 (jemalloc 191), with no difference in CPU time beyond the machine's noise (``benchmarks/README.md``,
+    issue 22). Buffers remember their pool, so those allocated before or after the block are freed correctly.
+    """
+    if os.environ.get("ARROW_DEFAULT_MEMORY_POOL"):
+        yield
+        return
+    import pyarrow as pa
+
+    old = pa.default_memory_pool()
+    pa.set_memory_pool(pa.system_memory_pool())
+    try:
+        yield
+    finally:
+        pa.set_memory_pool(old)
+
+
 def run_chunk(task: ChunkTask) -> ChunkResult:
     """Process one chunk: skip journalled sources, write the rest into the chunk's shards, journal each commit.
 
@@ -440,7 +464,7 @@ def run_chunk(task: ChunkTask) -> ChunkResult:
     Memory: at most one row group of samples is buffered. Runs in a worker process (or serially).
     """
     root = open_root(task.store)
-    with chunk_lock(root, task.chunk), fewer_gc_passes():
+    with chunk_lock(root, task.chunk), fewer_gc_passes(), system_arrow_pool():
         return _run_chunk(task, root)
 
 

@@ -277,6 +277,40 @@ def test_fewer_gc_passes_raises_thresholds_and_restores_them() -> None:
         gc.set_threshold(*old)
 
 
+@pytest.mark.integration
+def test_chunks_allocate_from_the_system_arrow_pool_and_the_caller_keeps_its_own(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    import pyarrow as pa
+
+    from cgtp_data.features.sample import build_sample
+
+    monkeypatch.delenv("ARROW_DEFAULT_MEMORY_POOL", raising=False)
+    seen: list[str] = []
+
+    def featurize(scene: Scene, cfg: FeatureConfig) -> Sample:
+        seen.append(pa.default_memory_pool().backend_name)
+        return build_sample(scene, cfg)
+
+    raw = tmp_path / "raw"
+    write_sources(raw, 20)
+    caller = pa.default_memory_pool()
+    try:
+        pa.set_memory_pool(pa.mimalloc_memory_pool())  # pyarrow's Linux default, the pool the chunks avoid
+    except NotImplementedError:
+        pytest.skip("this pyarrow build has no mimalloc")
+    try:
+        mine = pa.default_memory_pool().backend_name
+        assert run_preprocess(_request(raw, tmp_path / "store", featurize=featurize)).samples == 20
+        assert set(seen) == {"system"} and len(seen) == 20
+        assert pa.default_memory_pool().backend_name == mine  # restored for the caller
+        monkeypatch.setenv("ARROW_DEFAULT_MEMORY_POOL", mine)  # the user's own choice is left alone
+        seen.clear()
+        assert run_preprocess(_request(raw, tmp_path / "store2", featurize=featurize)).samples == 20
+        assert set(seen) == {mine}
+    finally:
+        pa.set_memory_pool(caller)
+
+
 _SPAWNER = """
 import subprocess, sys
 big = bytearray(500 << 20)
