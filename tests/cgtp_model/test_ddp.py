@@ -8,7 +8,9 @@
 - ``torchrun --nproc_per_node 2 cgtp-train --max-steps 2``, then ``--resume``: the result equals the
   uninterrupted two-rank run.
 
-The optimiser is SGD with momentum in these runs, not the trainer's Adam. The gradients of the
+The runs are float32 (``amp = false``): under the ``auto`` default an avx512_bf16 CPU would train in bf16, whose
+rounding (about 1e-4 on these weights) differs between a batch of 2B and two of B, so the test would hold on one
+kind of CPU only. The optimiser is SGD with momentum in these runs, not the trainer's Adam. The gradients of the
 two set-ups agree to rounding (about 1e-7), but some gradients are zero in exact arithmetic (the
 attention's key bias and the score heads' output biases: a softmax does not see a constant shift),
 and Adam divides each gradient by its own magnitude, turning that rounding noise into full +-lr
@@ -51,6 +53,7 @@ batch_size = {B}
 shuffle_buffer = 0
 lr = 1e-3
 seed = 3
+amp = false
 """
 
 
