@@ -133,10 +133,11 @@ def test_paper_normalisation_reaches_every_term(batch: PairBatch) -> None:
     torch.manual_seed(0)
     project, paper = LossConfig(), LossConfig(normalisation="paper")
     assert LossConfig(goal_bce_norm="candidates").paper_normalisation and not project.paper_normalisation
-    out = CGTPModel(TINY_DIMS, ModelConfig(), project)(batch)
+    with torch.no_grad():  # values only (float() of a tensor that requires grad warns)
+        out = CGTPModel(TINY_DIMS, ModelConfig(), project)(batch)
+        terms_project = compute_losses(out, batch, project)
+        terms_paper = compute_losses(out, batch, paper)
     assert out.joint_log_score is not None and out.joint_log_score.shape[1] == 25
-    terms_project = compute_losses(out, batch, project)
-    terms_paper = compute_losses(out, batch, paper)
     assert float(terms_paper.joint) == pytest.approx(float(terms_project.joint) / 25, rel=1e-6)
     mask = batch.labelled
     for agent, lp, pos, off, term in ((batch.a, out.a_log_prob, out.a_positive_index, out.a_positive_offset,
