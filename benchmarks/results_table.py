@@ -77,8 +77,12 @@ class Run:
 
     @property
     def name(self) -> str:
-        """A file name: the row without slashes or spaces, and the seed."""
-        return f"{self.row.replace('/', '-').replace(' ', '_')}-s{self.seed}"
+        """A file name that any shell and file system takes: the row's letters, digits, dots and hyphens, every
+        other run of characters one underscore, and the seed (``CGTP, B on A's predicted goals`` seed 0:
+        ``CGTP_B_on_A_s_predicted_goals-s0``)."""
+        import re
+
+        return f"{re.sub(r'[^A-Za-z0-9.-]+', '_', self.row).strip('_')}-s{self.seed}"
 
 
 RUNS: tuple[Run, ...] = (

@@ -40,6 +40,20 @@ def test_seed_zero_of_the_compared_methods_trains_first() -> None:
     assert sorted(names) == sorted(r.name for r in (*rt.RUNS, *rt.VARIANTS))
 
 
+@pytest.mark.unit
+def test_run_names_are_plain_distinct_file_names() -> None:
+    import re
+
+    rt = _driver()
+    runs = [*rt.RUNS, *rt.VARIANTS]
+    names = [r.name for r in runs]
+    # recorded runs are committed under these names: no comma, quote, bracket or space in a repository path
+    assert all(re.fullmatch(r"[A-Za-z0-9._-]+", n) for n in names), names
+    assert len(set(names)) == len(names)
+    assert {r.name for r in rt.VARIANTS} == {"CGTP_B_on_A_s_predicted_goals-s0", "CGTP_paper_normalisation-s0"}
+    assert "VectorNet_noGNN-s0" in names and "VectorNet-s0" in names
+
+
 def _finished_run(work: Path, name: str, identity: dict[str, object], eval_identity: dict[str, object]) -> None:
     import json
 
