@@ -48,6 +48,7 @@ import argparse
 import functools
 import json
 import os
+import re
 import subprocess
 import sys
 import threading
@@ -80,8 +81,6 @@ class Run:
         """A file name that any shell and file system takes: the row's letters, digits, dots and hyphens, every
         other run of characters one underscore, and the seed (``CGTP, B on A's predicted goals`` seed 0:
         ``CGTP_B_on_A_s_predicted_goals-s0``)."""
-        import re
-
         return f"{re.sub(r'[^A-Za-z0-9.-]+', '_', self.row).strip('_')}-s{self.seed}"
 
 

@@ -273,8 +273,8 @@ def _peak_rss_bytes() -> int:
             for line in fh:
                 if line.startswith(b"VmHWM:"):
                     return int(line.split()[1]) * 1024  # kB
-    except OSError:
-        pass
+    except OSError as exc:  # no procfs (macOS, some containers): getrusage is the only figure there
+        logger.debug("peak RSS from getrusage: /proc/self/status unreadable (%s)", exc)
     peak = int(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)
     return peak if sys.platform == "darwin" else peak * 1024  # Linux and the BSDs report KiB
 
